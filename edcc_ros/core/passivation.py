@@ -1,0 +1,214 @@
+"""EDCC, TDPA and no passivation, as one predictive controller (paper Section II).
+
+Each sample the controller
+
+1. observes the energy absorbed so far, exactly (eq. 1), from the force actually applied;
+2. records the energy at the current error if the error is new (eq. 3);
+3. predicts error and energy one step ahead at constant velocity (eq. 8):
+   ``e_pred = e + de/dt * dt`` and ``E_pred = E + f_c * v * dt``;
+4. compares ``E_pred`` with a reference energy and, where the condition is violated, adds the
+   adaptive damping force ``f_d = -(E_pred - E_ref) / (v * dt)`` (eq. 10), so that
+   ``f = f_c + f_d``.
+
+The methods differ only in the reference and in when it applies:
+
+=================  ===========================================  ================================
+method / variant   reference ``E_ref``                           violated when
+=================  ===========================================  ================================
+``none``           (memory, for logging only)                    never
+``tdpa``           0 everywhere (Hannaford & Ryu 2002)           ``E_pred < 0``
+``edcc``           ``E_mem(e_pred)`` (eq. 5), on revisits only   dissipative: ``E_pred < E_ref``
+                                                                 (eq. 6/9); strict:
+                                                                 ``E_pred != E_ref`` (eq. 7)
+``edcc`` passive   ``max(E_mem(e_pred), 0)``, or 0 if no revisit  ``E_pred < E_ref`` (eq. 13)
+=================  ===========================================  ================================
+
+The observer and the memory run whatever the method is, so the energy bookkeeping is one
+continuous physical record of the interaction and a method switch at run time starts from a
+memory that already covers the whole history (see :meth:`Passivator.set_method`).
+
+Guards (CONVENTIONS.md): eq. 10 divides by ``v * dt``. Below ``velocity_threshold`` no
+damping is applied (the predicted energy change is tiny there anyway), and ``|f_d|`` is capped
+at ``max_force``. Each guard counts how often it engaged.
+
+Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
+controller); the actuator applies ``tau = -f``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+from edcc_ros.core.memory import ErrorEnergyMemory
+from edcc_ros.core.observer import EnergyObserver
+from edcc_ros.core.validation import choice, non_negative, positive, positive_or_inf
+
+METHODS = ('none', 'tdpa', 'edcc')
+VARIANTS = ('dissipative', 'strict', 'passive')
+
+
+@dataclass(frozen=True)
+class Guards:
+    """Limits that keep eq. 10 bounded near zero velocity.
+
+    :param velocity_threshold: below this speed [m/s or rad/s] no passivation force is applied.
+    :param max_force: cap on ``|f_d|`` [N or N·m]; ``inf`` disables the cap.
+    """
+
+    velocity_threshold: float = 1e-4
+    max_force: float = math.inf
+
+    def __post_init__(self) -> None:
+        non_negative('velocity_threshold', self.velocity_threshold)
+        positive_or_inf('max_force', self.max_force)
+
+
+class Passivator:
+    """The per-sample passivation controller (eqs. 1, 3-10, 12, 13).
+
+    Public attributes after each :meth:`step` (read them, do not write them):
+
+    ``energy``                 E[k], energy absorbed by the controller [J]
+    ``reference_energy``       the reference the prediction was compared with [J], NaN if none
+    ``predicted_energy``       E_pred[k] (eq. 8b) [J]
+    ``passivation_force``      f_d[k] [N or N·m]
+    ``revisit``                whether e_pred was a revisit (eq. 4)
+    ``velocity_guard_count``   samples where a violation was ignored below the threshold
+    ``force_guard_count``      samples where f_d was capped at ``max_force``
+    ``switch_limit_count``     samples where a method switch's force step was limited
+    ``passivation_count``      samples with f_d != 0
+    """
+
+    __slots__ = ('dt', 'method', 'variant', 'guards', 'observer', 'memory', 'energy',
+                 'reference_energy', 'predicted_energy', 'passivation_force', 'revisit',
+                 'velocity_guard_count', 'force_guard_count', 'switch_limit_count',
+                 'passivation_count', 'steps', '_switch_pending', '_mode')
+
+    def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
+                 guards: Guards | None = None, memory_resolution: float = 0.0,
+                 memory_capacity: int = 1_000_000) -> None:
+        self.dt = positive('time step dt', dt)
+        self.guards = guards if guards is not None else Guards()
+        self.observer = EnergyObserver()
+        self.memory = ErrorEnergyMemory(memory_resolution, memory_capacity)
+        self.method = choice('method', method, METHODS)
+        self.variant = choice('variant', variant, VARIANTS)
+        self._mode = _mode_of(self.method, self.variant)
+        self._switch_pending = False
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the energy and the memory, and zero every counter."""
+        self.observer.reset()
+        self.memory.reset()
+        self.energy = 0.0
+        self.reference_energy = math.nan
+        self.predicted_energy = 0.0
+        self.passivation_force = 0.0
+        self.revisit = False
+        self.velocity_guard_count = 0
+        self.force_guard_count = 0
+        self.switch_limit_count = 0
+        self.passivation_count = 0
+        self.steps = 0
+        self._switch_pending = False
+
+    def set_method(self, method: str, variant: str | None = None) -> None:
+        """Switch method (and variant) from the next sample on.
+
+        The observer and the memory are kept: they describe the interaction, not the method.
+        On the first sample after a switch, ``f_d`` may differ from the previous sample's by at
+        most ``guards.max_force``, so the switch itself never makes a larger force step.
+        """
+        method = choice('method', method, METHODS)
+        variant = choice('variant', variant if variant is not None else self.variant, VARIANTS)
+        if (method, variant) != (self.method, self.variant):
+            self.method, self.variant = method, variant
+            self._mode = _mode_of(method, variant)
+            self._switch_pending = True
+
+    def set_guards(self, guards: Guards) -> None:
+        """Replace the guards from the next sample on."""
+        self.guards = guards
+
+    def step(self, position: float, velocity: float, surface: float, fc: float,
+             applied_force_prev: float) -> float:
+        """Compute the controller force for sample k.
+
+        :param position: sampled coordinate x[k] [m or rad].
+        :param velocity: its estimate dx/dt[k] [m/s or rad/s] (the one the device reports).
+        :param surface: the equilibrium x*[k] of the controller (wall surface) [m or rad]; the
+            error is e = x* - x (eq. 2) and de/dt = -dx/dt.
+        :param fc: the underlying controller's force f_c[k] [N or N·m].
+        :param applied_force_prev: the force f[k-1] actually applied over [k-1, k], after
+            saturation [N or N·m]; it feeds the observer (eq. 1).
+        :returns: f[k] = f_c[k] + f_d[k], the force to apply (the actuator applies -f).
+        """
+        if not (math.isfinite(velocity) and math.isfinite(surface) and math.isfinite(fc)):
+            raise ValueError(f'passivation input must be finite: velocity={velocity!r}, '
+                             f'surface={surface!r}, fc={fc!r}')
+        dt = self.dt
+        energy = self.observer.update(position, applied_force_prev)
+        error = surface - position
+        memory = self.memory
+        memory.record(error, energy)
+        power_dt = velocity * dt
+        e_pred = error - power_dt
+        e_pred_energy = energy + fc * power_dt
+        mode = self._mode
+        if mode == _TDPA:
+            ref = 0.0
+            violated = e_pred_energy < 0.0
+        else:
+            ref = memory.lookup(e_pred)
+            if mode == _EDCC_PASSIVE:
+                ref = max(ref, 0.0) if memory.last_revisit else 0.0
+                violated = e_pred_energy < ref
+            elif mode == _EDCC_STRICT:
+                violated = memory.last_revisit and e_pred_energy != ref
+            elif mode == _EDCC:
+                violated = memory.last_revisit and e_pred_energy < ref
+            else:
+                violated = False
+        fd = 0.0
+        if violated:
+            guards = self.guards
+            if abs(velocity) < guards.velocity_threshold:
+                self.velocity_guard_count += 1
+            else:
+                fd = -(e_pred_energy - ref) / power_dt
+                cap = guards.max_force
+                if fd > cap:
+                    fd = cap
+                    self.force_guard_count += 1
+                elif fd < -cap:
+                    fd = -cap
+                    self.force_guard_count += 1
+        if self._switch_pending:
+            self._switch_pending = False
+            lo = self.passivation_force - self.guards.max_force
+            hi = self.passivation_force + self.guards.max_force
+            if fd < lo or fd > hi:
+                fd = lo if fd < lo else hi
+                self.switch_limit_count += 1
+        if fd != 0.0:
+            self.passivation_count += 1
+        self.energy = energy
+        self.predicted_energy = e_pred_energy
+        self.reference_energy = ref
+        self.revisit = memory.last_revisit
+        self.passivation_force = fd
+        self.steps += 1
+        return fc + fd
+
+
+_NONE, _TDPA, _EDCC, _EDCC_STRICT, _EDCC_PASSIVE = range(5)
+
+
+def _mode_of(method: str, variant: str) -> int:
+    if method == 'none':
+        return _NONE
+    if method == 'tdpa':
+        return _TDPA
+    return {'dissipative': _EDCC, 'strict': _EDCC_STRICT, 'passive': _EDCC_PASSIVE}[variant]

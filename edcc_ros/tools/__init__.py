@@ -1,0 +1,1 @@
+"""Command-line tools: paper reproduction, experiment runner, bag analysis, benchmarks."""

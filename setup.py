@@ -1,0 +1,34 @@
+"""ament_python package edcc_ros: installs the nodes as ``lib/edcc_ros/<executable>``."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'edcc_ros'
+
+# executable name -> module:function; ``ros2 run edcc_ros <name>`` runs these.
+EXECUTABLES = {
+    'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
+}
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml') + glob('config/*.xml')),
+        (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='edcc_ros maintainers',
+    maintainer_email='maintainers@edcc-ros.invalid',
+    description='EDCC and TDPA passivation for 1-DOF haptic devices, with ROS 2 nodes.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [f'{name} = {target}' for name, target in EXECUTABLES.items()],
+    },
+)

@@ -1,0 +1,164 @@
+"""EDCC and TDPA (eqs. 6-11, 13) and the guards."""
+
+import math
+import random
+
+import pytest
+
+from edcc_ros.core.passivation import Guards, Passivator
+from edcc_ros.core.scenarios import get_scenario
+
+DT = 1e-3
+
+
+def constant_velocity_run(method, variant, seed=1):
+    """Out and back at constant speed with an *active* random controller force.
+
+    The velocity handed to the controller is the one of the coming interval, so eq. 8's
+    constant-velocity assumption holds exactly and eq. 11 must hold to rounding.
+    """
+    rng = random.Random(seed)
+    n = 200
+    xs = [0.1 + 1e-4 * k for k in range(n)] + [0.1 + 1e-4 * (n - 2 - k) for k in range(n - 1)]
+    pas = Passivator(DT, method, variant, Guards(velocity_threshold=0.0))
+    applied = 0.0
+    rows = []
+    for k in range(len(xs) - 1):
+        v = (xs[k + 1] - xs[k]) / DT
+        # Pressing: f_c ~ 3 N; releasing: up to 6 N, i.e. more energy out than in (active).
+        fc = rng.uniform(2.0, 4.0) if v > 0 else rng.uniform(3.0, 6.0)
+        f = pas.step(xs[k], v, 0.1, fc, applied)
+        rows.append((k, pas.energy, pas.memory.lookup(0.1 - xs[k]), pas.passivation_force))
+        applied = f
+    return rows
+
+
+def test_under_constant_velocity_edcc_lands_exactly_on_the_memory_energy():
+    rows = constant_velocity_run('edcc', 'dissipative')
+    engaged = [k for k, *_, fd in rows[:-1] if fd != 0.0]
+    assert len(engaged) > 50  # the active release really needs passivation
+    for k in engaged:
+        # eq. 11: the energy one sample after engagement equals E_mem at the new error.
+        _, e_next, mem_next, _ = rows[k + 1]
+        assert e_next == pytest.approx(mem_next, abs=1e-12)
+
+
+def test_dissipative_condition_holds_on_every_revisit():
+    for k, energy, mem, _ in constant_velocity_run('edcc', 'dissipative'):
+        if not math.isnan(mem):
+            assert energy >= mem - 1e-12, k
+
+
+def test_strict_variant_keeps_energy_equal_to_memory():
+    rows = constant_velocity_run('edcc', 'strict')
+    revisits = [(k, e, m) for k, e, m, _ in rows if not math.isnan(m)]
+    assert len(revisits) > 150
+    for k, energy, mem in revisits[1:]:
+        assert energy == pytest.approx(mem, abs=1e-12), k
+
+
+def test_passive_variant_keeps_energy_non_negative_and_above_memory():
+    # Start with an active push *into* the wall: only the passive variant checks E >= 0 there.
+    pas = Passivator(DT, 'edcc', 'passive', Guards(velocity_threshold=0.0))
+    applied = 0.0
+    for k in range(100):
+        x, v = 0.1 + 1e-4 * k, 0.1
+        f = pas.step(x, v, 0.1, -2.0, applied)  # f_c pulls into the wall: active
+        assert pas.energy >= -1e-12, k
+        mem = pas.memory.lookup(0.1 - x)
+        if not math.isnan(mem):
+            assert pas.energy >= mem - 1e-12
+        applied = f
+    dis = Passivator(DT, 'edcc', 'dissipative', Guards(velocity_threshold=0.0))
+    applied = 0.0
+    for k in range(100):
+        applied = dis.step(0.1 + 1e-4 * k, 0.1, 0.1, -2.0, applied)
+    assert dis.energy < -1e-3  # the dissipative variant lets new ground be active
+
+
+def test_edcc_with_an_all_zero_reference_is_tdpa():
+    sc = get_scenario('wall_18k')
+    outputs = {}
+    for method in ('tdpa', 'edcc'):
+        env, dev = sc.make_environment(), sc.make_device()
+        pas = Passivator(sc.dt, method, guards=sc.guards)
+        # A memory holding E = 0 over the whole workspace: every error is a revisit of 0.
+        pas.memory.record(-10.0, 0.0)
+        pas.memory.record(10.0, 0.0)
+        applied, forces = 0.0, []
+        for _ in range(sc.steps):
+            y, v = dev.read()
+            applied = -dev.write(-pas.step(y, v, env.surface, env.force(y, v), applied))
+            forces.append((applied, pas.energy, pas.passivation_force))
+        outputs[method] = forces
+    assert any(fd != 0.0 for *_, fd in outputs['tdpa'])
+    assert outputs['edcc'] == outputs['tdpa']
+
+
+def test_velocity_guard_suppresses_damping_below_threshold():
+    pas = Passivator(DT, 'tdpa', guards=Guards(velocity_threshold=1e-3, max_force=10.0))
+    pas.step(0.1, 0.0, 0.1, 0.0, 0.0)
+    f = pas.step(0.1 + 1e-9, -1e-6, 0.1, 5.0, -100.0)  # energy negative, |v| below threshold
+    assert pas.energy < 0
+    assert f == 5.0 and pas.passivation_force == 0.0
+    assert pas.velocity_guard_count == 1
+
+
+def test_force_guard_caps_the_division_by_a_tiny_velocity():
+    pas = Passivator(DT, 'tdpa', guards=Guards(velocity_threshold=1e-9, max_force=10.0))
+    pas.step(0.1, 0.0, 0.1, 0.0, 0.0)
+    f = pas.step(0.1 - 1e-6, -1e-6, 0.1, 5.0, 100.0)  # E = -1e-4 J, v = -1e-6 m/s
+    # Unguarded, eq. 10 would ask for 1e-4 / 1e-9 = 1e5 N.
+    assert math.isfinite(f)
+    assert abs(pas.passivation_force) == 10.0
+    assert pas.force_guard_count == 1
+
+
+def test_a_method_switch_never_steps_the_passivation_force_by_more_than_the_cap():
+    rng = random.Random(11)
+    cap = 2.0
+    pas = Passivator(DT, 'edcc', guards=Guards(velocity_threshold=0.0, max_force=cap))
+    modes = [('none', 'dissipative'), ('tdpa', 'dissipative'), ('edcc', 'dissipative'),
+             ('edcc', 'strict'), ('edcc', 'passive')]
+    x, applied, fd_prev = 0.1, 0.0, 0.0
+    for k in range(5000):
+        switched = False
+        if k % 7 == 0:
+            mode = rng.choice(modes)
+            switched = mode != (pas.method, pas.variant)
+            pas.set_method(*mode)
+        v = rng.uniform(-0.5, 0.5)
+        x += v * DT
+        applied = pas.step(x, v, 0.1, rng.uniform(-5.0, 5.0), applied)
+        if switched:
+            assert abs(pas.passivation_force - fd_prev) <= cap + 1e-12, k
+        fd_prev = pas.passivation_force
+    assert pas.switch_limit_count > 0  # the limit really had work to do
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'dt': 0.0}, 'dt'), ({'dt': -1e-3}, 'dt'), ({'dt': math.inf}, 'dt'),
+    ({'method': 'pid'}, 'method'), ({'variant': 'lenient'}, 'variant'),
+])
+def test_bad_configuration_is_rejected_by_name(kwargs, match):
+    args = {'dt': DT, 'method': 'edcc', 'variant': 'dissipative'} | kwargs
+    with pytest.raises(ValueError, match=match):
+        Passivator(args['dt'], args['method'], args['variant'])
+
+
+@pytest.mark.parametrize('guards, match', [
+    ({'velocity_threshold': -1.0}, 'velocity_threshold'),
+    ({'max_force': 0.0}, 'max_force'), ({'max_force': math.nan}, 'max_force'),
+])
+def test_bad_guards_are_rejected(guards, match):
+    with pytest.raises(ValueError, match=match):
+        Guards(**guards)
+
+
+@pytest.mark.parametrize('args', [
+    (math.nan, 0.0, 0.1, 0.0, 0.0), (0.1, math.inf, 0.1, 0.0, 0.0),
+    (0.1, 0.0, 0.1, math.nan, 0.0), (0.1, 0.0, 0.1, 0.0, -math.inf),
+])
+def test_non_finite_input_raises_instead_of_returning_nan(args):
+    with pytest.raises(ValueError, match='finite'):
+        Passivator(DT).step(*args)
