@@ -115,3 +115,22 @@ def test_runtime_update_is_all_or_nothing():
 def test_bad_input_raises_a_clear_error(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_velocity_low_pass_is_the_exact_first_order_response():
+    from edcc_ros.core.filters import VelocityEstimator
+    dt, fc = 1e-3, 50.0
+    est = VelocityEstimator(dt, fc)
+    est.update(0.0)
+    for k in range(1, 101):
+        v = est.update(k * 1e-3)  # a ramp at exactly 1 m/s from k = 0
+    assert v == pytest.approx(1.0 - math.exp(-2 * math.pi * fc * dt * 100), rel=1e-12)
+    assert VelocityEstimator(dt, 0.0).update(0.0) == 0.0
+
+
+def test_command_delay_applies_each_command_one_sample_late():
+    dev = SimulatedDevice(LinearPlant(1e-3, 0.1), 1e-3, command_delay=1)
+    assert dev.write(1.0) == 0.0
+    assert dev.due(7.0) == 1.0
+    assert dev.write(2.0) == 1.0
+    assert dev.write(3.0) == 2.0

@@ -21,11 +21,13 @@ encoder quantization, actuator saturation and the backward-difference velocity e
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections import deque
 import math
 from typing import Callable
 
 import numpy as np
 
+from edcc_ros.core.filters import VelocityEstimator
 from edcc_ros.core.validation import finite, non_negative, positive, positive_or_inf
 
 #: A hand set-point trajectory: time [s] -> (position [m or rad], velocity [m/s or rad/s]).
@@ -223,32 +225,46 @@ class SimulatedDevice:
 
     :param resolution: encoder resolution [m or rad]; 0 for exact positions.
     :param max_effort: actuator saturation [N or N·m]; inf for none.
+    :param velocity_cutoff_hz: low-pass on the velocity estimate [Hz]; 0 for none.
+    :param command_delay: samples of transport delay before a command takes effect.
     """
 
     def __init__(self, plant: Plant, dt: float, resolution: float = 0.0,
-                 max_effort: float = math.inf) -> None:
+                 max_effort: float = math.inf, velocity_cutoff_hz: float = 0.0,
+                 command_delay: int = 0) -> None:
         self.plant = plant
         self.dt = positive('dt', dt)
         self.resolution = non_negative('resolution', resolution)
         self.max_effort = positive_or_inf('max_effort', max_effort)
+        if command_delay < 0:
+            raise ValueError(f'command_delay must be >= 0 samples, got {command_delay!r}')
+        self.estimator = VelocityEstimator(dt, velocity_cutoff_hz)
         self.applied_effort = 0.0
         self.saturation_count = 0
-        self._last_position = math.nan
+        # Commands in flight: the oldest is applied next (a fixed-length FIFO, no allocation).
+        self._pipeline = deque([0.0] * command_delay)
 
     def read(self) -> tuple[float, float]:
         """Sample the encoder: (position [m or rad], velocity estimate [m/s or rad/s])."""
         y = quantize(self.plant.position, self.resolution)
-        prev = self._last_position
-        v = 0.0 if prev != prev else (y - prev) / self.dt
-        self._last_position = y
         if not math.isfinite(y):
             raise FloatingPointError(f'plant state is not finite: position={y!r}')
-        return y, v
+        return y, self.estimator.update(y)
+
+    def due(self, effort: float) -> float:
+        """The effort :meth:`write` would apply now if sent ``effort`` (no side effects)."""
+        return saturate(self._pipeline[0] if self._pipeline else effort, self.max_effort)
 
     def write(self, effort: float) -> float:
-        """Apply ``effort`` (saturated) for one sample and advance; returns the applied effort."""
+        """Send ``effort``; apply the command due now (saturated) for one sample and advance.
+
+        :returns: the effort actually applied over this sample.
+        """
         if not math.isfinite(effort):
             raise ValueError(f'effort command must be finite, got {effort!r}')
+        if self._pipeline:
+            self._pipeline.append(effort)
+            effort = self._pipeline.popleft()
         applied = saturate(effort, self.max_effort)
         if applied != effort:
             self.saturation_count += 1

@@ -44,6 +44,8 @@ class Scenario:
     setpoint_params: Mapping[str, float] = field(default_factory=dict)
     unit: str = 'm'
     divergence_limit: float = 1.0
+    velocity_cutoff_hz: float = 0.0
+    command_delay: int = 0
 
     @property
     def steps(self) -> int:
@@ -66,7 +68,8 @@ class Scenario:
         raise ValueError(f'unknown plant {self.plant!r}; expected one of {", ".join(PLANTS)}')
 
     def make_device(self) -> SimulatedDevice:
-        return SimulatedDevice(self.make_plant(), self.dt, self.resolution, self.max_effort)
+        return SimulatedDevice(self.make_plant(), self.dt, self.resolution, self.max_effort,
+                               self.velocity_cutoff_hz, self.command_delay)
 
 
 def _sine_setpoint(center: float, amplitude: float, frequency: float) -> SetPoint:

@@ -19,7 +19,6 @@ import math
 import numpy as np
 
 from edcc_ros.core.passivation import Guards, Passivator
-from edcc_ros.core.plants import saturate
 from edcc_ros.core.scenarios import Scenario
 
 
@@ -100,7 +99,7 @@ def simulate(scenario: Scenario, method: str, variant: str = 'dissipative',
         fc = env.force(y, v)
         f = pas.step(y, v, surface, fc, applied_prev)
         if fine:
-            held = saturate(-f, device.max_effort)
+            held = device.due(-f)
             for j, frac in enumerate(fractions):
                 fine_pos[k * fine + j] = plant.between(held, frac)
             fine_force[k * fine:(k + 1) * fine] = -held
