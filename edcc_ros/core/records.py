@@ -1,0 +1,100 @@
+"""Per-sample records of a run through the ROS graph, aligned by stamp (no rclpy here).
+
+The live runner (``run_experiment``) and the bag analyzer (``analyze_bag``) both reduce the
+published streams to the same :class:`RunRecord`, and compute ``metrics.json`` from it with
+:func:`edcc_ros.core.metrics.compute_metrics`, so a run's own metrics and its bag's agree.
+
+Streams (docs/interfaces.md): ``joint_states`` gives (stamp, position, velocity, effort
+applied over the previous interval); ``passivation/state`` gives (stamp, named values).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from edcc_ros.core.metrics import compute_metrics
+
+#: The names of ``passivation/state``, in order.
+STATE_FIELDS = ('energy', 'reference_energy', 'predicted_energy', 'passivation_force', 'force',
+                'fc', 'revisit', 'velocity_guard_count', 'force_guard_count',
+                'switch_limit_count', 'passivation_count', 'method', 'variant',
+                'memory_entries', 'sample_period')
+STATE_INDEX = {name: i for i, name in enumerate(STATE_FIELDS)}
+METHOD_CODES = ('none', 'tdpa', 'edcc')
+VARIANT_CODES = ('dissipative', 'strict', 'passive')
+
+
+@dataclass
+class RunRecord:
+    """Samples present in both streams, in stamp order, SI units.
+
+    ``applied_force[k]`` is the force applied over [k, k+1] as the device reported it at
+    k+1 (``-effort``); for the last sample, which has no successor, the commanded force.
+    """
+
+    stamp_ns: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    applied_force: np.ndarray
+    state: dict[str, np.ndarray]
+    unmatched_joint_states: int = 0
+    unmatched_states: int = 0
+    parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.stamp_ns.size)
+
+    @property
+    def time(self) -> np.ndarray:
+        """Seconds since the first sample."""
+        return (self.stamp_ns - self.stamp_ns[0]) * 1e-9 if self.steps else self.stamp_ns * 1.0
+
+    def metrics(self, surface: float, divergence_limit: float = 1.0) -> dict[str, Any]:
+        """metrics.json entry of this run (see :mod:`edcc_ros.core.metrics`)."""
+        pos = self.position
+        diverged = bool(pos.size and (not np.all(np.isfinite(pos))
+                                      or float(np.max(np.abs(pos))) > divergence_limit))
+        m = compute_metrics(pos, self.applied_force, self.state['passivation_force'],
+                            self.state['energy'], surface, diverged)
+        if self.steps:
+            m['velocity_guard_engaged'] = int(self.state['velocity_guard_count'][-1])
+            m['force_guard_engaged'] = int(self.state['force_guard_count'][-1])
+            m['memory_entries'] = int(self.state['memory_entries'][-1])
+        return m
+
+
+def build_record(joint_states: Iterable[tuple[int, float, float, float]],
+                 states: Iterable[tuple[int, Sequence[float]]]) -> RunRecord:
+    """Align the two streams by stamp; a stamp seen twice keeps its first message.
+
+    :param joint_states: (stamp [ns], position, velocity, effort) per message.
+    :param states: (stamp [ns], values in :data:`STATE_FIELDS` order) per message.
+    """
+    js: dict[int, tuple[float, float, float]] = {}
+    for stamp, q, v, effort in joint_states:
+        js.setdefault(stamp, (q, v, effort))
+    st: dict[int, Sequence[float]] = {}
+    for stamp, values in states:
+        if len(values) != len(STATE_FIELDS):
+            raise ValueError(f'state message at {stamp} has {len(values)} values, '
+                             f'expected {len(STATE_FIELDS)}')
+        st.setdefault(stamp, values)
+    common = sorted(set(js) & set(st))
+    n = len(common)
+    stamps = np.array(common, dtype=np.int64)
+    position = np.array([js[s][0] for s in common], dtype=float)
+    velocity = np.array([js[s][1] for s in common], dtype=float)
+    table = np.array([st[s] for s in common], dtype=float).reshape(n, len(STATE_FIELDS))
+    state = {name: table[:, i].copy() for i, name in enumerate(STATE_FIELDS)}
+    applied = state['force'].copy()
+    for i in range(n - 1):
+        nxt = js.get(common[i + 1])
+        if nxt is not None and math.isfinite(nxt[2]):
+            applied[i] = -nxt[2]
+    return RunRecord(stamps, position, velocity, applied, state,
+                     unmatched_joint_states=len(js) - n, unmatched_states=len(st) - n)
