@@ -8,7 +8,11 @@ PACKAGE = 'edcc_ros'
 
 # executable name -> module:function; ``ros2 run edcc_ros <name>`` runs these.
 EXECUTABLES = {
+    'sim_device': 'edcc_ros.nodes.sim_device:main',
+    'virtual_environment': 'edcc_ros.nodes.virtual_environment:main',
+    'passivation': 'edcc_ros.nodes.passivation:main',
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
+    'run_experiment': 'edcc_ros.tools.run_experiment:main',
 }
 
 setup(

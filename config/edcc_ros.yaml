@@ -1,0 +1,51 @@
+# Every parameter of the edcc_ros nodes, with its default (units in each node's descriptors:
+# `ros2 param describe <node> <name>`). Defaults: the paper's wall_18k scenario, EDCC.
+sim_device:
+  ros__parameters:
+    scenario: wall_18k          # defaults of the plant parameters below come from it
+    mode: lockstep              # lockstep | realtime
+    rate_hz: 1000.0             # [Hz]
+    duration: 1.0               # [s]; 0 runs until stopped
+    joint_name: joint
+    plant: linear               # linear | pendulum
+    initial_position: 0.0       # [m or rad], at rest
+    mass: 0.1                   # [kg] device (+ hand) mass
+    damping: 0.0                # [N·s/m] physical damping
+    human_force: 1.0            # [N] constant human force, +q
+    hand_stiffness: 0.0         # [N/m]
+    hand_damping: 0.0           # [N·s/m]
+    inertia: 0.1                # [kg·m^2] pendulum only
+    gravity_torque: 0.0         # [N·m] pendulum only, m g l
+    hand_setpoint: ''           # '' | sine
+    setpoint_center: 0.0        # [m]
+    setpoint_amplitude: 0.0     # [m]
+    setpoint_frequency: 0.0     # [Hz]
+    encoder_resolution: 0.0     # [m or rad]; 0 exact
+    max_effort: 0.0             # [N or N·m]; 0 no saturation
+    velocity_cutoff_hz: 0.0     # [Hz]; 0 pure backward difference
+    divergence_limit: 1.0       # [m or rad]
+    wait_for_subscribers: 0
+    resend_timeout: 0.2         # [s]
+virtual_environment:
+  ros__parameters:
+    mode: lockstep
+    joint_name: joint
+    environment: spring_damper  # spring_damper | cubic | sinusoid
+    surface: 0.1                # [m or rad]
+    spring_damper.stiffness: 18000.0   # [N/m]
+    spring_damper.damping: 0.0         # [N·s/m]
+    cubic.coefficient: 80000.0         # [N/m^3]
+    sinusoid.gain: 800.0               # [N/m]
+    sinusoid.wavenumber: 200.0         # [1/m]
+passivation:
+  ros__parameters:
+    mode: lockstep
+    joint_name: joint
+    sample_period: 0.001        # [s]
+    method: edcc                # none | tdpa | edcc
+    variant: dissipative        # dissipative | strict | passive
+    velocity_threshold: 0.0001  # [m/s or rad/s]
+    max_force: 0.0              # [N or N·m]; 0 no cap
+    memory_resolution: 0.0      # [m or rad]
+    memory_capacity: 1000000
+    wait_for_subscribers: 0

@@ -1,0 +1,95 @@
+"""The declarative graph (config/graph.yaml) and the parameters a scenario gives each node.
+
+Both the launch file and ``run_experiment`` use :func:`load_graph` and
+:func:`scenario_parameters`, so the two ways of bringing the graph up cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import importlib
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from edcc_ros.core.scenarios import Scenario
+
+_HERE = Path(__file__).resolve().parent
+
+
+def config_dir() -> Path:
+    """``config/`` of a source checkout, else ``share/edcc_ros/config`` of an install."""
+    for candidate in (_HERE.parent / 'config',):
+        if (candidate / 'graph.yaml').is_file():
+            return candidate
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory('edcc_ros')) / 'config'
+
+
+@dataclass(frozen=True)
+class GraphNodeSpec:
+    name: str
+    executable: str
+    node: str
+    role: str
+
+    @property
+    def module(self) -> str:
+        return self.node.split(':')[0]
+
+    def load_class(self) -> Any:
+        module, cls = self.node.split(':')
+        return getattr(importlib.import_module(module), cls)
+
+
+def load_graph(path: Path | None = None) -> list[GraphNodeSpec]:
+    doc = yaml.safe_load((path or config_dir() / 'graph.yaml').read_text())
+    return [GraphNodeSpec(**n) for n in doc['nodes']]
+
+
+def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:
+    """``{node: {param: value}}`` from config/edcc_ros.yaml."""
+    doc = yaml.safe_load((path or config_dir() / 'edcc_ros.yaml').read_text())
+    return {node: dict(body['ros__parameters']) for node, body in doc.items()}
+
+
+def scenario_parameters(scenario: Scenario, method: str, variant: str = 'dissipative',
+                        mode: str = 'lockstep',
+                        duration: float | None = None) -> dict[str, dict[str, Any]]:
+    """Node parameters that make the graph run ``scenario`` exactly as the core does."""
+    pp = dict(scenario.plant_params)
+    sp = dict(scenario.setpoint_params)
+    device: dict[str, Any] = {
+        'scenario': scenario.name, 'mode': mode, 'rate_hz': 1.0 / scenario.dt,
+        'duration': scenario.duration if duration is None else duration,
+        'plant': scenario.plant, 'initial_position': float(pp.pop('position', 0.0)),
+        'encoder_resolution': scenario.resolution,
+        'max_effort': scenario.max_effort if math.isfinite(scenario.max_effort) else 0.0,
+        'velocity_cutoff_hz': scenario.velocity_cutoff_hz,
+        'divergence_limit': scenario.divergence_limit,
+        'hand_setpoint': scenario.setpoint,
+    }
+    device.update({k: float(v) for k, v in pp.items()})
+    for key in ('center', 'amplitude', 'frequency'):
+        device[f'setpoint_{key}'] = float(sp.get(key, 0.0))
+    env: dict[str, Any] = {'mode': mode, 'environment': scenario.environment,
+                           'surface': scenario.surface}
+    env.update({f'{scenario.environment}.{k}': float(v)
+                for k, v in scenario.environment_params.items()})
+    g = scenario.guards
+    pas: dict[str, Any] = {
+        'mode': mode, 'sample_period': scenario.dt, 'method': method, 'variant': variant,
+        'velocity_threshold': g.velocity_threshold,
+        'max_force': g.max_force if math.isfinite(g.max_force) else 0.0,
+        'memory_resolution': scenario.resolution,
+    }
+    return {'sim_device': device, 'virtual_environment': env, 'passivation': pas}
+
+
+def write_params_file(path: Path, params: dict[str, dict[str, Any]]) -> Path:
+    """Write ``{node: {param: value}}`` as a ROS parameters file (floats round-trip)."""
+    doc = {node: {'ros__parameters': values} for node, values in params.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=True))
+    return path

@@ -1,0 +1,169 @@
+"""What every edcc_ros node shares: QoS, stamps, parameters, and a clean main loop."""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+
+MODES = ('lockstep', 'realtime')
+
+#: Lockstep: nothing may be lost, the graph paces itself; depth covers slow observers.
+LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                          depth=1000, durability=DurabilityPolicy.VOLATILE)
+#: Real time: only the newest sample matters; a retransmitted old one would be late anyway.
+REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                          history=HistoryPolicy.KEEP_LAST, depth=1,
+                          durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                             history=HistoryPolicy.KEEP_LAST, depth=10)
+
+
+def sample_qos(mode: str) -> QoSProfile:
+    """QoS of the per-sample streams for a timing mode (docs/interfaces.md)."""
+    return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp: Time, ns: int) -> None:
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
+def finite_list(values: Sequence[float]) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class ParameterHelper:
+    """Declares parameters with descriptors and validates every change with a reason.
+
+    ``validate(name, value, pending)`` raises ValueError with the reason to reject a value;
+    ``pending`` maps every parameter name to the value it will have if the change is
+    accepted, so cross-parameter rules can be checked. ``apply(changes)`` is called after a
+    change passed validation; if it raises ValueError the change is rejected and nothing is
+    set.
+    """
+
+    def __init__(self, node: Node, validate: Callable[[str, Any, dict[str, Any]], None],
+                 apply: Callable[[dict[str, Any]], None]) -> None:
+        self._node = node
+        self._validate = validate
+        self._apply = apply
+        self.values: dict[str, Any] = {}
+
+    def declare(self, name: str, default: Any, description: str, *, read_only: bool = False,
+                low: float | None = None, high: float | None = None,
+                choices: Iterable[str] = ()) -> Any:
+        desc = ParameterDescriptor(description=description, read_only=read_only)
+        options = tuple(choices)
+        if options:
+            desc.additional_constraints = 'one of: ' + ', '.join(options)
+        if low is not None and high is not None:
+            if isinstance(default, bool) or not isinstance(default, (int, float)):
+                raise TypeError(f'range on non-numeric parameter {name}')
+            if isinstance(default, int):
+                desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
+            else:
+                desc.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                                to_value=float(high))]
+        value = self._node.declare_parameter(name, default, desc).value
+        self.values[name] = value
+        return value
+
+    def start(self) -> None:
+        """Validate the initial values (from YAML or the command line), then watch changes."""
+        for name, value in self.values.items():
+            self._validate(name, value, self.values)
+        self._node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        pending = dict(self.values)
+        changes = {}
+        for p in params:
+            if p.name not in self.values:
+                continue
+            pending[p.name] = p.value
+            changes[p.name] = p.value
+        try:
+            for name, value in changes.items():
+                if type(value) is not type(self.values[name]):
+                    raise ValueError(f'{name} must be of type {type(self.values[name]).__name__}')
+                self._validate(name, value, pending)
+            if changes:
+                self._apply(changes)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.values = pending
+        return SetParametersResult(successful=True)
+
+
+class GraphNode(Node):
+    """Base of the edcc_ros nodes: ``finished`` ends the run, ``on_shutdown`` makes it safe."""
+
+    finished = False
+
+    def on_shutdown(self) -> None:
+        """Called once before the node is destroyed (publish a last zero command, close files)."""
+
+
+def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event) -> None:
+    """Spin ``nodes`` on one executor until ``stop`` is set, a node finishes, or shutdown."""
+    executor = SingleThreadedExecutor()
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        # A short timeout returns to Python regularly so a signal is seen promptly.
+        while not stop.is_set() and rclpy.ok() and not any(n.finished for n in nodes):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown(timeout_sec=0.5)
+
+
+def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None) -> int:
+    """The ``main()`` of every executable: init, spin, and on SIGINT/SIGTERM or the end of the
+    run call each node's ``on_shutdown`` *before* the context goes down (so a last zero
+    command can still be published), then destroy and shut down. Exit code 0, no traceback.
+    """
+    # rclpy's own handlers would shut the context down before we could publish zero torque.
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def _handler(signum: int, frame: object) -> None:
+        stop.set()
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+    nodes: list[GraphNode] = []
+    code = 0
+    try:
+        for factory in factories:
+            nodes.append(factory())
+        spin_nodes(nodes, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        # A rejected parameter at start-up: say why, without a traceback.
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        for n in nodes:
+            try:
+                n.on_shutdown()
+            finally:
+                n.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,207 @@
+"""``passivation``: EDCC, TDPA or none between the environment and the device.
+
+Pairs each ``joint_states`` message with the ``environment/effort`` of the same stamp (never by
+arrival order), runs :class:`edcc_ros.core.passivation.Passivator`, and publishes
+``effort_command`` (``effort = [-f]``) and ``~/state`` (docs/interfaces.md).
+
+**Run-time switching.** ``method``, ``variant``, ``velocity_threshold`` and ``max_force`` may be
+set while running (``ros2 param set``, or any client of the parameter services). A switch
+takes effect at the next sample; the energy observer and the EDCC memory are kept (they are a
+record of the interaction, not of the method), and on that first sample the passivation
+force moves by at most ``max_force``. ``~/reset`` (std_srvs/Trigger) clears observer and
+memory; do it out of contact.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from edcc_ros.core.passivation import Guards, METHODS, Passivator, VARIANTS
+from edcc_ros.core.records import STATE_FIELDS
+from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, ParameterHelper, run,
+                                   sample_qos, stamp_ns)
+
+#: Unmatched messages kept while waiting for their partner; older ones are discarded.
+_PENDING = 64
+
+
+class PassivationNode(GraphNode):
+    """The passivation controller as a node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('passivation', **kwargs)
+        self._params = ParameterHelper(self, self._validate, self._apply)
+        d = self._params.declare
+        d('mode', 'lockstep', 'timing mode (selects QoS)', read_only=True, choices=MODES)
+        d('joint_name', 'joint', 'joint to control', read_only=True)
+        d('sample_period', 0.001, 'control sample period dt [s]', read_only=True,
+          low=1e-6, high=1.0)
+        d('method', 'edcc', 'passivation method', choices=METHODS)
+        d('variant', 'dissipative', 'EDCC variant', choices=VARIANTS)
+        d('velocity_threshold', 1e-4, 'no passivation below this speed [m/s or rad/s]',
+          low=0.0, high=1e3)
+        d('max_force', 0.0, 'cap on |f_d| [N or N·m]; 0 for no cap', low=0.0, high=1e9)
+        d('memory_resolution', 0.0, 'EDCC memory key resolution [m or rad]; set it to the '
+          'encoder resolution', read_only=True, low=0.0, high=1.0)
+        d('memory_capacity', 1_000_000, 'hard bound on EDCC memory entries', read_only=True,
+          low=1, high=100_000_000)
+        d('wait_for_subscribers', 0, 'answer samples only once ~/state has this many matched '
+          'subscribers (the device re-sends meanwhile), so observers miss nothing',
+          read_only=True, low=0, high=100)
+        self._params.start()
+        v = self._params.values
+        self._wait_for: int = v['wait_for_subscribers']
+        self.pas = Passivator(v['sample_period'], v['method'], v['variant'],
+                              self._make_guards(v), v['memory_resolution'],
+                              v['memory_capacity'])
+        self.joint_name: str = v['joint_name']
+        self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'unmatched': 0}
+        self.switches: list[tuple[int, str, str]] = []
+        self._js: dict[int, JointState] = {}
+        self._env: dict[int, JointState] = {}
+        self._last_ns = -1
+        qos = sample_qos(v['mode'])
+        self._cmd_pub = self.create_publisher(JointState, 'effort_command', qos)
+        self._state_pub = self.create_publisher(JointState, '~/state', qos)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, qos)
+        self.create_subscription(JointState, 'environment/effort', self._on_env, qos)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self._cmd = JointState()
+        self._cmd.name = [self.joint_name]
+        self._cmd.effort = [0.0]
+        self._state = JointState()
+        self._state.name = list(STATE_FIELDS)
+        self._state.position = [0.0] * len(STATE_FIELDS)
+        self._pending_switch = False
+
+    # -- parameters --------------------------------------------------------------------
+    @staticmethod
+    def _make_guards(v: dict[str, Any]) -> Guards:
+        cap = v['max_force'] if v['max_force'] > 0 else math.inf
+        return Guards(velocity_threshold=v['velocity_threshold'], max_force=cap)
+
+    def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
+        if name == 'method' and value not in METHODS:
+            raise ValueError(f'unknown method {value!r}; expected one of {", ".join(METHODS)}')
+        if name == 'variant' and value not in VARIANTS:
+            raise ValueError(f'unknown variant {value!r}; expected one of '
+                             f'{", ".join(VARIANTS)}')
+        if name in ('velocity_threshold', 'max_force'):
+            self._make_guards(pending)
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        v = dict(self._params.values)
+        v.update(changes)
+        if 'method' in changes or 'variant' in changes:
+            self.pas.set_method(v['method'], v['variant'])
+            self._pending_switch = True
+        if 'velocity_threshold' in changes or 'max_force' in changes:
+            self.pas.set_guards(self._make_guards(v))
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        self.pas.reset()
+        response.success = True
+        response.message = 'energy observer and memory cleared'
+        return response
+
+    # -- samples -----------------------------------------------------------------------
+    def _reject(self, reason: str) -> None:
+        self.dropped[reason] += 1
+        self.get_logger().warn(f'dropping {reason} message ({self.dropped[reason]} so far)',
+                               throttle_duration_sec=1.0)
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        if (len(msg.position) != 1 or len(msg.velocity) != 1 or len(msg.effort) != 1
+                or list(msg.name) != [self.joint_name] or not finite_list(msg.position)
+                or not finite_list(msg.velocity) or not finite_list(msg.effort)):
+            self._reject('malformed')
+            return
+        self._arrive(stamp_ns(msg.header.stamp), msg, self._js, self._env)
+
+    def _on_env(self, msg: JointState) -> None:
+        if (len(msg.position) != 1 or len(msg.effort) != 1 or not finite_list(msg.position)
+                or not finite_list(msg.effort)):
+            self._reject('malformed')
+            return
+        self._arrive(stamp_ns(msg.header.stamp), msg, self._env, self._js)
+
+    def _arrive(self, ns: int, msg: JointState, mine: dict[int, JointState],
+                other: dict[int, JointState]) -> None:
+        if ns == self._last_ns:
+            self._cmd_pub.publish(self._cmd)  # the device re-sent a sample we answered
+            return
+        if ns < self._last_ns:
+            self._reject('stale')
+            return
+        partner = other.pop(ns, None)
+        if partner is None:
+            mine[ns] = msg
+            if len(mine) > _PENDING:
+                del mine[min(mine)]
+                self._reject('unmatched')
+            return
+        js, env = (msg, partner) if mine is self._js else (partner, msg)
+        if self._wait_for:
+            if self._state_pub.get_subscription_count() < self._wait_for:
+                return  # not yet: the device will send this sample again
+            self._wait_for = 0
+        self._step(ns, js, env)
+
+    def _step(self, ns: int, js: JointState, env: JointState) -> None:
+        pas = self.pas
+        fc = -env.effort[0]
+        f = pas.step(js.position[0], js.velocity[0], env.position[0], fc, -js.effort[0])
+        self._last_ns = ns
+        # Everything older than this sample can no longer be answered.
+        for pending in (self._js, self._env):
+            for old in [s for s in pending if s <= ns]:
+                del pending[old]
+        if self._pending_switch:
+            self._pending_switch = False
+            self.switches.append((ns, pas.method, pas.variant))
+            self.get_logger().info(f'switched to {pas.method} ({pas.variant}) at sample '
+                                   f'stamp {ns} ns')
+        cmd = self._cmd
+        cmd.header.stamp = js.header.stamp
+        cmd.effort[0] = -f
+        self._cmd_pub.publish(cmd)
+        st = self._state
+        st.header.stamp = js.header.stamp
+        p = st.position
+        p[0] = pas.energy
+        p[1] = pas.reference_energy
+        p[2] = pas.predicted_energy
+        p[3] = pas.passivation_force
+        p[4] = f
+        p[5] = fc
+        p[6] = 1.0 if pas.revisit else 0.0
+        p[7] = pas.velocity_guard_count
+        p[8] = pas.force_guard_count
+        p[9] = pas.switch_limit_count
+        p[10] = pas.passivation_count
+        p[11] = METHODS.index(pas.method)
+        p[12] = VARIANTS.index(pas.variant)
+        p[13] = pas.memory.entries
+        p[14] = pas.dt
+        self._state_pub.publish(st)
+
+    def on_shutdown(self) -> None:
+        # The last word to the device is zero torque, whatever the method.
+        self._cmd.effort[0] = 0.0
+        self._cmd_pub.publish(self._cmd)
+        self.get_logger().info(
+            f'finished after {self.pas.steps} samples; dropped {self.dropped}; guards: '
+            f'velocity {self.pas.velocity_guard_count}, force {self.pas.force_guard_count}')
+
+
+def main(args: list[str] | None = None) -> int:
+    return run([PassivationNode], args)
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())

@@ -1,0 +1,291 @@
+"""``sim_device``: the core's plant models behind the topics of a real device.
+
+Publishes ``joint_states`` (encoder position, velocity estimate, effort applied over the last
+interval) and applies ``effort_command`` (docs/interfaces.md).
+
+*Lockstep* (``mode: lockstep``): sample k is published, the device waits for the command
+stamped k, applies it for one sample, then publishes k+1. If no command arrives within
+``resend_timeout`` the sample is published again (discovery may not be complete). The run is
+deterministic and equals :func:`edcc_ros.core.simulation.simulate`.
+
+*Real time* (``mode: realtime``): a dedicated thread samples at ``rate_hz`` with deadline
+sleeps. The command answering sample k must arrive before the deadline of sample k+1; then the
+simulated plant integrates [k, k+1] under it, exactly as in lockstep. A command that misses
+its deadline is *late*: the previous effort is held for that interval. Late and missing counts
+are published on ``~/timing`` (DiagnosticArray, 1 Hz) and logged at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from sensor_msgs.msg import JointState
+
+from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant, SimulatedDevice
+from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
+from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, finite_list, GraphNode, MODES,
+                                   ParameterHelper, run, sample_qos, set_stamp, stamp_ns)
+
+#: Plant parameters of sim_device and the scenario field each defaults from.
+_LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')
+_PENDULUM = ('inertia', 'gravity_torque')
+
+
+class SimDevice(GraphNode):
+    """A simulated 1-DOF device (one class, one executable)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sim_device', **kwargs)
+        self._params = ParameterHelper(self, self._validate, self._apply)
+        self._declare()
+        self._params.start()
+        v = self._params.values
+        self.mode: str = v['mode']
+        self.dt = 1.0 / v['rate_hz']
+        self.device = self._make_device(v)
+        self.joint_name: str = v['joint_name']
+        self.steps = int(round(v['duration'] / self.dt)) if v['duration'] > 0 else -1
+        self.k = 0
+        self.late = 0
+        self.missing = 0
+        self.bad_commands = 0
+        self.applied = 0.0
+        self.diverged = False
+        self._limit: float = v['divergence_limit']
+        qos = sample_qos(self.mode)
+        self._pub = self.create_publisher(JointState, 'joint_states', qos)
+        self._timing_pub = self.create_publisher(DiagnosticArray, '~/timing', DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, 'effort_command', self._on_command, qos)
+        self._msg = JointState()
+        self._msg.name = [self.joint_name]
+        self._msg.position = [0.0]
+        self._msg.velocity = [0.0]
+        self._msg.effort = [0.0]
+        self._lock = threading.Lock()
+        self._latest_cmd: tuple[int, float] | None = None
+        self._waiting_ns = -1
+        self._last_publish = 0.0
+        self.create_timer(1.0, self._publish_timing)
+        self._thread: threading.Thread | None = None
+        self._resend_timeout = v['resend_timeout']
+        self._wait_for: int = v['wait_for_subscribers']
+        self._started = False
+        self._start_timer = self.create_timer(0.01, self._try_start)
+
+    def _try_start(self) -> None:
+        """Start once the graph is connected: matched readers and a command publisher."""
+        if self._started or self._pub.get_subscription_count() < self._wait_for:
+            return
+        if self._wait_for and self.count_publishers('effort_command') < 1:
+            return
+        self._started = True
+        self._start_timer.cancel()
+        if self.mode == 'lockstep':
+            self.create_timer(min(0.05, self._resend_timeout / 2), self._resend)
+            self._publish_sample()
+        else:
+            self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
+            self._thread.start()
+
+    # -- parameters --------------------------------------------------------------------
+    def _declare(self) -> None:
+        d = self._params.declare
+        scen = d('scenario', 'wall_18k', 'scenario whose device to simulate; its values are '
+                 'the defaults of the parameters below', read_only=True,
+                 choices=tuple(SCENARIOS))
+        sc = get_scenario(scen)
+        pp = dict(sc.plant_params)
+        d('mode', 'lockstep', 'timing mode', read_only=True, choices=MODES)
+        d('rate_hz', 1.0 / sc.dt, 'sample rate [Hz]', read_only=True, low=1.0, high=20000.0)
+        d('duration', sc.duration, 'run length [s]; 0 runs until stopped', read_only=True,
+          low=0.0, high=1e6)
+        d('joint_name', 'joint', 'joint name in joint_states', read_only=True)
+        d('plant', sc.plant, 'plant model', read_only=True, choices=PLANTS)
+        d('initial_position', float(pp.get('position', 0.0)), 'start position, at rest '
+          '[m or rad]', read_only=True)
+        for name, desc in (('mass', 'device (+ hand) mass [kg]'),
+                           ('damping', 'physical viscous damping [N·s/m or N·m·s/rad]'),
+                           ('human_force', 'constant human force, +q [N]'),
+                           ('hand_stiffness', 'hand spring to the set-point [N/m]'),
+                           ('hand_damping', 'hand damper [N·s/m]'),
+                           ('inertia', 'pendulum inertia [kg·m^2]'),
+                           ('gravity_torque', 'pendulum m g l [N·m]')):
+            default = float(pp.get(name, 0.1 if name in ('mass', 'inertia') else 0.0))
+            d(name, default, desc, read_only=True, low=-1e9 if name == 'human_force' else 0.0,
+              high=1e9)
+        d('hand_setpoint', sc.setpoint, 'hand set-point law (empty: none)', read_only=True,
+          choices=('',) + tuple(SETPOINTS))
+        for key in ('center', 'amplitude', 'frequency'):
+            d(f'setpoint_{key}', float(sc.setpoint_params.get(key, 0.0)),
+              f'sine set-point {key} [m, m, Hz]', read_only=True)
+        d('encoder_resolution', sc.resolution, 'encoder resolution [m or rad]; 0 exact',
+          read_only=True, low=0.0, high=1.0)
+        d('max_effort', sc.max_effort if math.isfinite(sc.max_effort) else 0.0,
+          'actuator saturation [N or N·m]; 0 for none', read_only=True, low=0.0, high=1e9)
+        d('velocity_cutoff_hz', sc.velocity_cutoff_hz, 'velocity low-pass cutoff [Hz]; 0 off',
+          read_only=True, low=0.0, high=1e5)
+        d('divergence_limit', sc.divergence_limit, 'stop the run when |position| exceeds this '
+          '[m or rad], as the offline simulation does', read_only=True, low=0.0, high=1e9)
+        d('wait_for_subscribers', 0, 'start only once joint_states has this many matched '
+          'subscribers (so observers miss nothing)', read_only=True, low=0, high=100)
+        d('resend_timeout', 0.2, 'lockstep: re-publish a sample unanswered this long [s]',
+          low=0.001, high=60.0)
+
+    def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
+        if name == 'mode' and value not in MODES:
+            raise ValueError(f'mode must be one of {MODES}, got {value!r}')
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        if 'resend_timeout' in changes:
+            self._resend_timeout = changes['resend_timeout']
+
+    def _make_device(self, v: dict[str, Any]) -> SimulatedDevice:
+        plant: Plant
+        if v['plant'] == 'linear':
+            sp = None
+            if v['hand_setpoint']:
+                sp = make_setpoint(v['hand_setpoint'], {
+                    'center': v['setpoint_center'], 'amplitude': v['setpoint_amplitude'],
+                    'frequency': v['setpoint_frequency']})
+            plant = LinearPlant(self.dt, setpoint=sp, position=v['initial_position'],
+                                **{k: v[k] for k in _LINEAR})
+        else:
+            plant = PendulumPlant(self.dt, position=v['initial_position'],
+                                  damping=v['damping'], **{k: v[k] for k in _PENDULUM})
+        cap = v['max_effort'] if v['max_effort'] > 0 else math.inf
+        return SimulatedDevice(plant, self.dt, v['encoder_resolution'], cap,
+                               v['velocity_cutoff_hz'])
+
+    # -- sampling ----------------------------------------------------------------------
+    def _sample_ns(self, k: int) -> int:
+        return k * int(round(self.dt * 1e9))
+
+    def _publish_sample(self) -> None:
+        """Sample the encoder for sample k and publish it (or end a diverged run)."""
+        q = self.device.plant.position
+        if not (math.isfinite(q) and abs(q) <= self._limit):
+            self.get_logger().warn(f'position {q!r} beyond divergence_limit: run ended')
+            self.diverged = True
+            self.finished = True
+            return
+        y, v = self.device.read()
+        msg = self._msg
+        ns = self._sample_ns(self.k) if self.mode == 'lockstep' else time.time_ns()
+        set_stamp(msg.header.stamp, ns)
+        msg.position[0] = y
+        msg.velocity[0] = v
+        msg.effort[0] = self.applied
+        self._waiting_ns = ns
+        self._pub.publish(msg)
+        self._last_publish = time.monotonic()
+
+    def _resend(self) -> None:
+        if (self.mode == 'lockstep' and not self.finished
+                and time.monotonic() - self._last_publish > self._resend_timeout):
+            self._pub.publish(self._msg)
+            self._last_publish = time.monotonic()
+
+    def _valid_command(self, msg: JointState) -> float | None:
+        if (len(msg.effort) != 1 or not finite_list(msg.effort)
+                or (msg.name and list(msg.name) != [self.joint_name])):
+            self.bad_commands += 1
+            self.get_logger().warn('dropping malformed effort_command', throttle_duration_sec=1.0)
+            return None
+        return float(msg.effort[0])
+
+    def _on_command(self, msg: JointState) -> None:
+        effort = self._valid_command(msg)
+        if effort is None:
+            return
+        ns = stamp_ns(msg.header.stamp)
+        if self.mode == 'realtime':
+            with self._lock:
+                self._latest_cmd = (ns, effort)
+            return
+        if ns != self._waiting_ns or self.finished:
+            if not self.finished and ns > self._waiting_ns:
+                self.bad_commands += 1
+                self.get_logger().warn('command for an unknown sample dropped',
+                                       throttle_duration_sec=1.0)
+            return  # a duplicate answer to a resent sample: already applied
+        self.applied = self.device.write(effort)
+        self.k += 1
+        if self.steps >= 0 and self.k >= self.steps:
+            self.finished = True
+            return
+        self._publish_sample()
+
+    def _realtime_loop(self) -> None:
+        period_ns = int(round(self.dt * 1e9))
+        next_tick = time.monotonic_ns()
+        waiting = -1
+        try:
+            while not self.finished:
+                if waiting >= 0:
+                    with self._lock:
+                        cmd = self._latest_cmd
+                    if cmd is None:
+                        self.missing += 1
+                        effort = self.applied
+                    elif cmd[0] != waiting:
+                        self.late += 1
+                        effort = self.applied  # hold: the answer to this sample is not here
+                    else:
+                        effort = cmd[1]
+                    self.applied = self.device.write(effort)
+                    self.k += 1
+                    if self.steps >= 0 and self.k >= self.steps:
+                        self.finished = True
+                        break
+                self._publish_sample()
+                if self.finished:
+                    break
+                waiting = self._waiting_ns
+                next_tick += period_ns
+                delay = next_tick - time.monotonic_ns()
+                if delay > 0:
+                    time.sleep(delay * 1e-9)
+                else:
+                    # Overrun: no catch-up burst, start the next sample now.
+                    next_tick = time.monotonic_ns()
+        except Exception as exc:  # noqa: BLE001 - the loop must end safely, with a reason
+            self.get_logger().error(f'real-time loop stopped: {exc}')
+            self.finished = True
+
+    # -- reporting ---------------------------------------------------------------------
+    def timing(self) -> dict[str, int]:
+        return {'samples': self.k, 'late_commands': self.late,
+                'missing_commands': self.missing, 'bad_commands': self.bad_commands,
+                'saturation': self.device.saturation_count, 'diverged': int(self.diverged)}
+
+    def _publish_timing(self) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        st = DiagnosticStatus(name='sim_device: timing', hardware_id='sim_device')
+        t = self.timing()
+        st.level = DiagnosticStatus.OK if t['late_commands'] == 0 else DiagnosticStatus.WARN
+        st.message = f'{t["late_commands"]} late, {t["missing_commands"]} missing'
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in t.items()]
+        arr.status = [st]
+        self._timing_pub.publish(arr)
+
+    def on_shutdown(self) -> None:
+        self.finished = True
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        self._publish_timing()
+        t = self.timing()
+        self.get_logger().info('finished: ' + ', '.join(f'{k}={v}' for k, v in t.items()))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run([SimDevice], args)
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())

@@ -1,0 +1,219 @@
+"""Run the edcc_ros graph on a scenario and write ``metrics.json`` from what the nodes published.
+
+Each node runs in its own process (as ``ros2 launch`` would), or all in one process on one
+executor with ``--composed``. An in-process collector subscribes to ``joint_states`` and
+``passivation/state``; the metrics are computed from those messages alone.
+
+Usage::
+
+    run_experiment --scenario wall_18k --method edcc --mode lockstep --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Sequence
+
+from edcc_ros.core.passivation import METHODS, VARIANTS
+from edcc_ros.core.records import build_record, RunRecord
+from edcc_ros.core.scenarios import get_scenario, SCENARIOS
+from edcc_ros.graph import (default_parameters, load_graph, scenario_parameters,
+                            write_params_file)
+
+
+class Collector:
+    """An rclpy node (created lazily) that keeps every sample of the two streams."""
+
+    def __init__(self, mode: str) -> None:
+        import rclpy
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+        from diagnostic_msgs.msg import DiagnosticArray
+        from edcc_ros.nodes.common import DIAGNOSTICS_QOS, sample_qos, stamp_ns
+
+        self._rclpy = rclpy
+        self.node = Node('experiment_collector')
+        self.joint_states: list[tuple[int, float, float, float]] = []
+        self.states: list[tuple[int, list[float]]] = []
+        self.timing: dict[str, str] = {}
+        self.last_ns = -1
+        self.event = threading.Event()
+        qos = sample_qos(mode)
+
+        def on_js(msg: Any) -> None:
+            self.joint_states.append((stamp_ns(msg.header.stamp), msg.position[0],
+                                      msg.velocity[0], msg.effort[0]))
+
+        def on_state(msg: Any) -> None:
+            ns = stamp_ns(msg.header.stamp)
+            self.states.append((ns, list(msg.position)))
+            self.last_ns = ns
+
+        def on_timing(msg: Any) -> None:
+            for st in msg.status:
+                self.timing = {kv.key: kv.value for kv in st.values}
+
+        self.node.create_subscription(JointState, 'joint_states', on_js, qos)
+        self.node.create_subscription(JointState, 'passivation/state', on_state, qos)
+        self.node.create_subscription(DiagnosticArray, 'sim_device/timing', on_timing,
+                                      DIAGNOSTICS_QOS)
+
+
+def _subprocess_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    scenario = get_scenario(args.scenario)
+    params = default_parameters()
+    for node, values in scenario_parameters(scenario, args.method, args.variant, args.mode,
+                                            args.duration).items():
+        params.setdefault(node, {}).update(values)
+    # Observers must be connected before the first sample: the collector (+ recorder).
+    observers = 1
+    params['sim_device']['wait_for_subscribers'] = 2 + observers
+    params['passivation']['wait_for_subscribers'] = observers
+    for item in args.param or []:
+        node, _, assignment = item.partition(':')
+        name, _, raw = assignment.partition('=')
+        if not (node and name and raw):
+            raise SystemExit(f'error: --param wants NODE:NAME=VALUE, got {item!r}')
+        params.setdefault(node, {})[name] = json.loads(raw) if raw[0] in '-0123456789tf[' \
+            else raw
+    return params
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    params = build_parameters(args)
+    params_file = write_params_file(out / 'params.yaml', params)
+    graph = load_graph()
+    rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
+    collector = Collector(args.mode)
+    executor = SingleThreadedExecutor()
+    executor.add_node(collector.node)
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    composed: list[Any] = []
+    steps = int(round(params['sim_device']['duration'] * params['sim_device']['rate_hz']))
+    t0 = time.monotonic()
+    deadline = t0 + args.timeout
+    try:
+        if args.composed:
+            for spec in graph:
+                composed.append(spec.load_class()())
+            for n in composed:
+                executor.add_node(n)
+        else:
+            for spec in graph:
+                procs[spec.name] = subprocess.Popen(
+                    [sys.executable, '-m', spec.module, '--ros-args', '--params-file',
+                     str(params_file)], env=_subprocess_env(),
+                    stdout=open(out / f'{spec.name}.log', 'wb'), stderr=subprocess.STDOUT)
+        device = next(s.name for s in graph if s.role == 'device')
+        last_report = t0
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+            if args.composed:
+                done = any(getattr(n, 'finished', False) for n in composed
+                           if n.get_name() == device)
+            else:
+                done = procs[device].poll() is not None
+                crashed = [n for n, p in procs.items() if p.poll() not in (None, 0)]
+                if crashed:
+                    raise RuntimeError(f'node(s) {crashed} exited with an error; see '
+                                       f'{out}/<node>.log')
+            now = time.monotonic()
+            if now - last_report > 2.0 and not args.quiet:
+                print(f'  {len(collector.states)}/{steps} samples', file=sys.stderr, flush=True)
+                last_report = now
+            if done:
+                break
+        else:
+            raise TimeoutError(f'run did not finish within {args.timeout} s')
+        # Drain: the last samples may still be in flight to the collector.
+        drain_until = time.monotonic() + 2.0
+        while (len(collector.states) < steps and time.monotonic() < drain_until):
+            executor.spin_once(timeout_sec=0.02)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(2)
+        for name, p in procs.items():
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for n in composed:
+            n.on_shutdown()
+            executor.remove_node(n)
+            n.destroy_node()
+        collector.node.destroy_node()
+        rclpy.try_shutdown()
+    record = build_record(collector.joint_states, collector.states)
+    scenario = get_scenario(args.scenario)
+    metrics = record.metrics(scenario.surface, scenario.divergence_limit)
+    metrics['wall_time_s'] = time.monotonic() - t0
+    metrics['mode'] = args.mode
+    metrics['samples_published'] = len(collector.joint_states)
+    metrics['timing'] = collector.timing
+    doc = {'scenarios': {args.scenario: {args.method: metrics}}}
+    (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
+    save_record(out / 'record.npz', record)
+    return doc
+
+
+def save_record(path: Path, record: RunRecord) -> None:
+    import numpy as np
+    np.savez_compressed(path, stamp_ns=record.stamp_ns, position=record.position,
+                        velocity=record.velocity, applied_force=record.applied_force,
+                        **{f'state_{k}': v for k, v in record.state.items()})
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='run_experiment', description=__doc__.splitlines()[0])
+    ap.add_argument('--scenario', default='wall_18k', choices=tuple(SCENARIOS))
+    ap.add_argument('--method', default='edcc', choices=METHODS)
+    ap.add_argument('--variant', default='dissipative', choices=VARIANTS)
+    ap.add_argument('--mode', default='lockstep', choices=('lockstep', 'realtime'))
+    ap.add_argument('--duration', type=float, default=None,
+                    help='run length [s] (default: the scenario\'s)')
+    ap.add_argument('--out', type=Path, required=True, help='output directory')
+    ap.add_argument('--composed', action='store_true',
+                    help='all nodes in this one process, on one executor')
+    ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
+                    help='override a node parameter (repeatable)')
+    ap.add_argument('--timeout', type=float, default=600.0, help='give up after [s]')
+    ap.add_argument('--quiet', action='store_true', help='no progress lines')
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    if args.duration is not None and args.duration <= 0:
+        raise SystemExit('error: --duration must be > 0')
+    doc = run(args)
+    from edcc_ros.tools.reproduce_paper import table
+    print(table(doc['scenarios']))
+    m = doc['scenarios'][args.scenario][args.method]
+    print(f'\n{m["steps"]} samples in {m["wall_time_s"]:.1f} s; timing: {m["timing"]}')
+    print(f'wrote {args.out}/metrics.json')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
