@@ -16,7 +16,8 @@ test: setup
 	$(PY) -m pytest -q test
 
 demo: setup
-	$(PY) scripts/reproduce_paper --out $(OUT)/paper
+	@export ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$((1 + $$$$ % 101))}; \
+	$(PY) scripts/demo --out $(OUT)
 
 typecheck: setup
 	$(PY) -m mypy

@@ -15,10 +15,10 @@ copied or re-sorted per sample.
 
 **Bound.** With ``resolution`` > 0 a new end is recorded only once it extends the visited
 range by more than half of ``resolution`` (set it to the encoder resolution: quantized
-positions cannot differ by less anyway), so the number of entries is at most ``range / resolution + 1``. ``capacity``
-is a hard limit on top: once it is reached, errors outside the range are simply not
-recorded, which is exactly how an unvisited error is treated (no constraint). Both are
-reported by :attr:`entries` and :attr:`dropped`.
+positions cannot differ by less anyway), so there are at most ``2 range / resolution + 1``
+entries. ``capacity`` is a hard limit on top: once it is reached, errors outside the range
+are simply not recorded, which is exactly how an unvisited error is treated (no
+constraint). Both are reported by :attr:`entries` and :attr:`dropped`.
 """
 
 from __future__ import annotations

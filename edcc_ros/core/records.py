@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
@@ -53,6 +54,21 @@ class RunRecord:
     def time(self) -> np.ndarray:
         """Seconds since the first sample."""
         return (self.stamp_ns - self.stamp_ns[0]) * 1e-9 if self.steps else self.stamp_ns * 1.0
+
+    def save(self, path: Path) -> None:
+        """Write the arrays to ``path`` (.npz)."""
+        arrays: dict[str, np.ndarray] = {
+            'stamp_ns': self.stamp_ns, 'position': self.position, 'velocity': self.velocity,
+            'applied_force': self.applied_force}
+        arrays.update({f'state_{k}': v for k, v in self.state.items()})
+        np.savez_compressed(path, allow_pickle=False, **arrays)
+
+    @classmethod
+    def load(cls, path: Path) -> 'RunRecord':
+        """Read a record written by :meth:`save`."""
+        z = np.load(path)
+        return cls(z['stamp_ns'], z['position'], z['velocity'], z['applied_force'],
+                   {k: z[f'state_{k}'] for k in STATE_FIELDS})
 
     def metrics(self, surface: float, divergence_limit: float = 1.0) -> dict[str, Any]:
         """metrics.json entry of this run (see :mod:`edcc_ros.core.metrics`)."""

@@ -27,6 +27,11 @@ LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=Histor
 REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                           history=HistoryPolicy.KEEP_LAST, depth=1,
                           durability=DurabilityPolicy.VOLATILE)
+#: Observers (collector, recorder) of a real-time stream: best effort like the publishers,
+#: but a deep queue, so a burst is buffered rather than overwritten.
+OBSERVER_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                          history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST, depth=10)
 
@@ -34,6 +39,11 @@ DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 def sample_qos(mode: str) -> QoSProfile:
     """QoS of the per-sample streams for a timing mode (docs/interfaces.md)."""
     return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+
+
+def observer_qos(mode: str) -> QoSProfile:
+    """QoS for a subscriber that must see every sample without slowing the loop."""
+    return LOCKSTEP_QOS if mode == 'lockstep' else OBSERVER_QOS
 
 
 def stamp_ns(stamp: Time) -> int:

@@ -9,9 +9,11 @@ stamped k, applies it for one sample, then publishes k+1. If no command arrives 
 deterministic and equals :func:`edcc_ros.core.simulation.simulate`.
 
 *Real time* (``mode: realtime``): a dedicated thread samples at ``rate_hz`` with deadline
-sleeps. The command answering sample k must arrive before the deadline of sample k+1; then the
-simulated plant integrates [k, k+1] under it, exactly as in lockstep. A command that misses
-its deadline is *late*: the previous effort is held for that interval. Late and missing counts
+sleeps. The plant is held at its initial state until the first command arrives (the loop is
+closed), then runs ``duration``. At the deadline of sample k+1 the simulated plant integrates
+[k, k+1] under the latest command received; if that command answers sample k the step is
+exactly the lockstep one, otherwise the command is counted *late* (it answers an older sample:
+one more sample of delay) and, if none has ever arrived, *missing* (zero effort). The counts
 are published on ``~/timing`` (DiagnosticArray, 1 Hz) and logged at the end.
 """
 
@@ -223,19 +225,24 @@ class SimDevice(GraphNode):
         period_ns = int(round(self.dt * 1e9))
         next_tick = time.monotonic_ns()
         waiting = -1
+        connected = False
         try:
             while not self.finished:
+                if not connected:
+                    # Hold the plant until the loop is closed: the first command arrived.
+                    with self._lock:
+                        connected = self._latest_cmd is not None
+                    waiting = -1
                 if waiting >= 0:
                     with self._lock:
                         cmd = self._latest_cmd
                     if cmd is None:
                         self.missing += 1
-                        effort = self.applied
-                    elif cmd[0] != waiting:
-                        self.late += 1
-                        effort = self.applied  # hold: the answer to this sample is not here
+                        effort = 0.0  # nothing ever arrived: the actuator stays off
                     else:
-                        effort = cmd[1]
+                        if cmd[0] != waiting:
+                            self.late += 1  # the answer to this sample missed its deadline
+                        effort = cmd[1]  # the latest command received by the deadline
                     self.applied = self.device.write(effort)
                     self.k += 1
                     if self.steps >= 0 and self.k >= self.steps:
@@ -258,7 +265,7 @@ class SimDevice(GraphNode):
 
     # -- reporting ---------------------------------------------------------------------
     def timing(self) -> dict[str, int]:
-        return {'samples': self.k, 'late_commands': self.late,
+        return {'finished': int(self.finished), 'samples': self.k, 'late_commands': self.late,
                 'missing_commands': self.missing, 'bad_commands': self.bad_commands,
                 'saturation': self.device.saturation_count, 'diverged': int(self.diverged)}
 

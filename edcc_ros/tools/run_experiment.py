@@ -22,7 +22,7 @@ import time
 from typing import Any, Sequence
 
 from edcc_ros.core.passivation import METHODS, VARIANTS
-from edcc_ros.core.records import build_record, RunRecord
+from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
 from edcc_ros.graph import (default_parameters, load_graph, scenario_parameters,
                             write_params_file)
@@ -36,7 +36,7 @@ class Collector:
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
         from diagnostic_msgs.msg import DiagnosticArray
-        from edcc_ros.nodes.common import DIAGNOSTICS_QOS, sample_qos, stamp_ns
+        from edcc_ros.nodes.common import DIAGNOSTICS_QOS, observer_qos, stamp_ns
 
         self._rclpy = rclpy
         self.node = Node('experiment_collector')
@@ -45,7 +45,7 @@ class Collector:
         self.timing: dict[str, str] = {}
         self.last_ns = -1
         self.event = threading.Event()
-        qos = sample_qos(mode)
+        qos = observer_qos(mode)
 
         def on_js(msg: Any) -> None:
             self.joint_states.append((stamp_ns(msg.header.stamp), msg.position[0],
@@ -146,7 +146,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             raise TimeoutError(f'run did not finish within {args.timeout} s')
         # Drain: the last samples may still be in flight to the collector.
         drain_until = time.monotonic() + 2.0
-        while (len(collector.states) < steps and time.monotonic() < drain_until):
+        while ((len(collector.states) < steps or collector.timing.get('finished') != '1')
+               and time.monotonic() < drain_until):
             executor.spin_once(timeout_sec=0.02)
     finally:
         for p in procs.values():
@@ -173,15 +174,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     metrics['timing'] = collector.timing
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
-    save_record(out / 'record.npz', record)
+    record.save(out / 'record.npz')
     return doc
-
-
-def save_record(path: Path, record: RunRecord) -> None:
-    import numpy as np
-    np.savez_compressed(path, stamp_ns=record.stamp_ns, position=record.position,
-                        velocity=record.velocity, applied_force=record.applied_force,
-                        **{f'state_{k}': v for k, v in record.state.items()})
 
 
 def parser() -> argparse.ArgumentParser:

@@ -1,0 +1,152 @@
+"""Run-time switching, parameter rejection, real time, signals and bad messages."""
+
+import math
+import re
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+
+from graph_helpers import ROOT, RosClient, run_experiment, start_node
+from edcc_ros.nodes.common import REALTIME_QOS, LOCKSTEP_QOS, set_stamp, stamp_ns
+
+
+@pytest.fixture
+def ros():
+    client = RosClient()
+    yield client
+    client.close()
+
+
+def test_switch_from_tdpa_to_edcc_mid_run_through_the_parameter_service(tmp_path, ros):
+    cap = 5.0
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(tmp_path),
+         '--quiet', '--scenario', 'wall_800', '--method', 'tdpa', '--duration', '2.0',
+         '--param', f'passivation:max_force={cap}'], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    seen = []
+    ros.node.create_subscription(JointState, 'passivation/state',
+                                 lambda m: seen.append(stamp_ns(m.header.stamp)), LOCKSTEP_QOS)
+    try:
+        ros.spin_until(lambda: len(seen) >= 150, 60, 'graph running')
+        requested_at = seen[-1]
+        result = ros.set_parameter('passivation', 'method', 'edcc')
+        assert result.successful, result.reason
+        bad = ros.set_parameter('passivation', 'method', 'pid')
+        assert not bad.successful and 'pid' in bad.reason
+        assert ros.get_parameter('passivation', 'method') == 'edcc'
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    rec = np.load(tmp_path / 'record.npz')
+    method = rec['state_method']
+    switch = int(np.flatnonzero(method == 2)[0])
+    assert np.all(method[:switch] == 1) and np.all(method[switch:] == 2)
+    assert rec['stamp_ns'][switch] > requested_at
+    # The node names the sample it switched at; it is the one the state stream shows.
+    log = (tmp_path / 'passivation.log').read_text()
+    logged = int(re.search(r'switched to edcc \(dissipative\) at sample stamp (\d+)', log)[1])
+    assert logged == rec['stamp_ns'][switch]
+    fd = rec['state_passivation_force']
+    assert abs(fd[switch] - fd[switch - 1]) <= cap + 1e-9
+    assert np.max(np.abs(fd)) <= cap + 1e-9
+
+
+def test_realtime_run_of_5_s_at_1_khz_reports_its_late_commands(tmp_path):
+    m = run_experiment(tmp_path, '--scenario', 'wall_800', '--method', 'edcc', '--mode',
+                       'realtime', '--duration', '5.0', timeout=60)
+    assert int(m['timing']['samples']) == 5000
+    assert m['steps'] > 0 and not m['diverged']
+    late = int(m['timing']['late_commands']) + int(m['timing']['missing_commands'])
+    print(f'real time 5 s @ 1 kHz: {late} late or missing of 5000')
+    assert late < 5000
+    log = (tmp_path / 'sim_device.log').read_text()
+    assert 'late_commands=' in log
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_signals_stop_every_node_cleanly_with_a_last_zero_command(tmp_path, ros, signum):
+    common = ['mode:=realtime']
+    # Runs until stopped; a soft wall and no divergence stop, whatever the machine's load.
+    procs = {
+        'sim_device': start_node('edcc_ros.nodes.sim_device', tmp_path / 'dev.log',
+                                 *common, 'scenario:=wall_800', 'duration:=0.0',
+                                 'wait_for_subscribers:=2', 'divergence_limit:=1e9'),
+        'virtual_environment': start_node('edcc_ros.nodes.virtual_environment',
+                                          tmp_path / 'env.log', *common,
+                                          'spring_damper.stiffness:=800.0'),
+        'passivation': start_node('edcc_ros.nodes.passivation', tmp_path / 'pas.log',
+                                  *common),
+    }
+    commands = []
+    ros.node.create_subscription(JointState, 'effort_command',
+                                 lambda m: commands.append(m.effort[0]), REALTIME_QOS)
+    try:
+        ros.spin_until(lambda: len(commands) > 200, 60, 'commands flowing')
+        import time
+        for name in ('passivation', 'virtual_environment', 'sim_device'):
+            p = procs[name]
+            t0 = time.monotonic()
+            p.send_signal(signum)
+            p.wait(timeout=2.0)
+            assert time.monotonic() - t0 < 2.0, name
+            assert p.returncode == 0, name
+            if name == 'passivation':
+                n = len(commands)
+                ros.spin_until(lambda: commands[-1] == 0.0 and len(commands) >= n, 2.0,
+                               'a last zero command')
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    for log in tmp_path.glob('*.log'):
+        assert 'Traceback' not in log.read_text(), log.name
+    assert commands[-1] == 0.0
+
+
+def test_bad_messages_are_dropped_counted_and_never_crash(ros):
+    from edcc_ros.nodes.passivation import PassivationNode
+    from edcc_ros.nodes.sim_device import SimDevice
+    pas = PassivationNode(context=ros.context)
+    dev = SimDevice(context=ros.context)
+    ros.executor.add_node(pas)
+    ros.executor.add_node(dev)
+    try:
+        js_pub = ros.node.create_publisher(JointState, 'joint_states', LOCKSTEP_QOS)
+        cmd_pub = ros.node.create_publisher(JointState, 'effort_command', LOCKSTEP_QOS)
+        ros.spin_until(lambda: js_pub.get_subscription_count() >= 1
+                       and cmd_pub.get_subscription_count() >= 1, 10, 'discovery')
+
+        def js(ns, q=0.0, name='joint'):
+            m = JointState(name=[name], position=[q], velocity=[0.0], effort=[0.0])
+            set_stamp(m.header.stamp, ns)
+            return m
+        js_pub.publish(js(10, math.nan))
+        js_pub.publish(js(11, math.inf))
+        js_pub.publish(js(12, 0.0, name='elbow'))
+        ros.spin_until(lambda: pas.dropped['malformed'] >= 3, 10, 'malformed counted')
+        # A normal sample answered, then one whose stamp goes backwards.
+        env_pub = ros.node.create_publisher(JointState, 'environment/effort', LOCKSTEP_QOS)
+        ros.spin_until(lambda: env_pub.get_subscription_count() >= 1, 10, 'discovery')
+        pas._last_ns = 5_000
+        js_pub.publish(js(1_000))
+        ros.spin_until(lambda: pas.dropped['stale'] >= 1, 10, 'stale counted')
+        # A command for a sample the device never published.
+        bad = JointState(name=['joint'], effort=[1.0])
+        set_stamp(bad.header.stamp, 10**15)
+        cmd_pub.publish(bad)
+        nan_cmd = JointState(name=['joint'], effort=[math.nan])
+        cmd_pub.publish(nan_cmd)
+        ros.spin_until(lambda: dev.bad_commands >= 2, 10, 'bad commands counted')
+        assert pas.pas.steps == 0  # nothing reached the core
+        assert dev.k == 0  # nor the plant
+    finally:
+        for n in (pas, dev):
+            ros.executor.remove_node(n)
+            n.destroy_node()
