@@ -14,7 +14,7 @@ from edcc_ros.tools.reproduce_paper import main, PAPER_FIGURES, run
 @pytest.fixture(scope='module')
 def metrics(tmp_path_factory):
     return run(tmp_path_factory.mktemp('paper'), ['wall_18k', 'wall_130k_damped', 'wall_800',
-                                                  'cubic', 'sinusoid'],
+                                                  'cubic', 'sinusoid', 'pendulum', 'prolonged'],
                ['none', 'tdpa', 'edcc'], figures=False)['scenarios']
 
 
@@ -65,6 +65,23 @@ def test_sinusoid_tdpa_is_trapped_and_edcc_exits(metrics):
     assert edcc['max_position_m'] == pytest.approx(0.145, abs=0.003)
     assert edcc['exited_after_first_contact']
     assert edcc['max_position_m'] > tdpa['max_position_m']
+
+
+def test_prolonged_interaction_tdpa_corrects_hard_and_edcc_gently(metrics):
+    # Sec. IV-B: TDPA lets activity accumulate, then modifies the force considerably; EDCC
+    # spreads minor modifications over the whole interaction and never lets E go negative.
+    tdpa, edcc = metrics['prolonged']['tdpa'], metrics['prolonged']['edcc']
+    assert tdpa['peak_passivation_force_n'] > 10 * edcc['peak_passivation_force_n']
+    assert tdpa['min_energy_j'] < 0.0 <= edcc['min_energy_j']
+    assert edcc['symmetry_index'] < tdpa['symmetry_index']
+
+
+def test_pendulum_stays_passive_with_either_method_and_not_without(metrics):
+    s = metrics['pendulum']
+    assert s['none']['diverged']
+    for method in ('tdpa', 'edcc'):
+        assert not s[method]['diverged']
+        assert s[method]['energy_at_first_exit_j'] > -1e-5
 
 
 REQUIRED = {'max_position_m', 'final_position_m', 'min_energy_j', 'max_energy_j',

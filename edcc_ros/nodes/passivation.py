@@ -156,10 +156,11 @@ class PassivationNode(GraphNode):
         fc = -env.effort[0]
         f = pas.step(js.position[0], js.velocity[0], env.position[0], fc, -js.effort[0])
         self._last_ns = ns
-        # Everything older than this sample can no longer be answered.
+        # Everything older than this sample can no longer be answered (usually nothing).
         for pending in (self._js, self._env):
-            for old in [s for s in pending if s <= ns]:
-                del pending[old]
+            if pending:
+                for old in [s for s in pending if s <= ns]:
+                    del pending[old]
         if self._pending_switch:
             self._pending_switch = False
             self.switches.append((ns, pas.method, pas.variant))

@@ -60,6 +60,7 @@ def position_energy(ax: Any, curves: Sequence[Curve]) -> None:
 
 def stiffness_profile(ax: Any, curves: Sequence[Curve]) -> None:
     """Discrete control force over continuous penetration (paper Figs. 4 and 9)."""
+    values: list[np.ndarray] = []
     for c in curves:
         pos, force = ((c.fine_position, c.fine_force) if c.fine_position.size
                       else (c.position, c.force))
@@ -68,8 +69,14 @@ def stiffness_profile(ax: Any, curves: Sequence[Curve]) -> None:
         mask = pen > 0.02 * max(float(np.max(pen)), 1e-12)
         ax.plot(pos[mask], force[mask] / pen[mask], marker='.', ms=1, ls='none',
                 color=_style(c)['color'], label=c.label)
+        values.append(force[mask] / pen[mask])
     pu, _, su = _units(curves[0].unit)
     ax.set(xlabel=f'position [{pu}]', ylabel=f'stiffness f/p [{su}]', title='stiffness profile')
+    if values and any(v.size for v in values):
+        # Spikes where a capped f_d meets a tiny penetration would flatten every other curve.
+        lo, hi = np.percentile(np.concatenate(values), [1.0, 99.0])
+        span = max(hi - lo, 1e-9)
+        ax.set_ylim(lo - 0.2 * span, hi + 0.2 * span)
 
 
 def position_time(ax: Any, curves: Sequence[Curve]) -> None:

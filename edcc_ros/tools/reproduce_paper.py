@@ -1,5 +1,8 @@
 """Reproduce the paper's Section III simulations: figures, metrics.json and a summary table.
 
+Also runs the Section IV experiments on the simulated device (``pendulum``, ``prolonged``),
+as Figs. 7-9.
+
 Usage: ``reproduce_paper --out DIR [--scenario NAME ...] [--method NAME ...]``
 """
 
@@ -39,7 +42,22 @@ PAPER_FIGURES = {
     'fig6_sinusoid_force.png': (
         'sinusoid', ('position_force', 'position_energy'),
         'Fig. 6: sinusoidal wall 800 p sin(200 p), position-force', None),
+    # Section IV, on the simulated device (the paper shows hardware here).
+    'fig7_pendulum_energy.png': (
+        'pendulum', ('position_energy', 'position_time'),
+        'Fig. 7 (simulated): pendulum onto a 50 N·m/rad wall, position-energy', None),
+    'fig8_prolonged_energy.png': (
+        'prolonged', ('position_energy', 'passivation_time'),
+        'Fig. 8 (simulated): 30 s prolonged interaction, position-energy', None),
+    'fig9_prolonged_stiffness.png': (
+        'prolonged', ('stiffness',),
+        'Fig. 9 (simulated): 30 s prolonged interaction, stiffness profile', None),
 }
+
+#: Section IV scenarios, run on the simulated device with ``--section-iv`` (the default).
+SECTION_IV = ('pendulum', 'prolonged')
+#: Scenarios whose spatial figures show the whole run, not only the first interaction.
+WHOLE_RUN = ('pendulum', 'prolonged')
 
 
 def trajectory_metrics(tr: Trajectory) -> dict[str, Any]:
@@ -60,7 +78,8 @@ def first_interaction(tr: Trajectory, margin: int = 30) -> slice:
 
 
 def curve(tr: Trajectory, spatial: bool) -> Curve:
-    s = first_interaction(tr) if spatial else slice(0, tr.steps)
+    s = (first_interaction(tr) if spatial and tr.scenario not in WHOLE_RUN
+         else slice(0, tr.steps))
     fs = slice(s.start * FINE, s.stop * FINE)
     return Curve(label=tr.method, time=tr.time[s], position=tr.position[s],
                  force=tr.applied_force[s], energy=tr.energy[s],
@@ -141,14 +160,15 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='reproduce_paper', description=__doc__.splitlines()[0])
     ap.add_argument('--out', type=Path, required=True, help='output directory')
-    ap.add_argument('--scenario', action='append', choices=PAPER_SCENARIOS,
-                    help='scenario(s) to run (default: all five of Section III)')
+    ap.add_argument('--scenario', action='append', choices=PAPER_SCENARIOS + SECTION_IV,
+                    help='scenario(s) to run (default: the five of Section III and, '
+                    'simulated, the two of Section IV)')
     ap.add_argument('--method', action='append', choices=METHODS,
                     help='method(s) to compare (default: none, tdpa, edcc)')
     ap.add_argument('--no-figures', action='store_true', help='write metrics.json only')
     args = ap.parse_args(argv)
     t0 = time.monotonic()
-    scenarios = args.scenario or list(PAPER_SCENARIOS)
+    scenarios = args.scenario or list(PAPER_SCENARIOS + SECTION_IV)
     methods = args.method or list(METHODS)
     doc = run(args.out, scenarios, methods, figures=not args.no_figures)
     print(table(doc['scenarios']))
