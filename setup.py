@@ -9,6 +9,7 @@ PACKAGE = 'edcc_ros'
 # executable name -> module:function; ``ros2 run edcc_ros <name>`` runs these.
 EXECUTABLES = {
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
+    'stability_sweep': 'edcc_ros.tools.stability_sweep:main',
 }
 
 setup(
