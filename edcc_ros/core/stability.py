@@ -33,7 +33,8 @@ Protocol (defaults of :class:`Protocol`; every effect switchable in :class:`Effe
   for resting contact (velocity 0), at rest exactly at the surface, where the hand's preload
   then presses it into the wall. Each case lasts 2 s.
 * **Guards.** No passivation force below 1e-3 m/s; ``|f_d|`` capped at
-  ``max_passivation_force`` (default: the actuator limit; uncapped without saturation).
+  ``max_passivation_force``, by default the actuator's 10 N. The cap is the controller's
+  guard, so it stays when the saturation effect is switched off.
 
 Stability criterion (per case; a grid point is stable if all its cases are)
 ---------------------------------------------------------------------------
@@ -224,9 +225,9 @@ class Protocol:
 
     @property
     def passivation_cap(self) -> float:
-        """Cap on ``|f_d|`` [N]: ``max_passivation_force``, and never above the actuator."""
-        cap = self.max_passivation_force
-        return min(cap, self.max_force) if self.effects.saturation else cap
+        """Cap on ``|f_d|`` [N]: ``max_passivation_force``, never above ``max_force``."""
+        # A controller guard, not a device effect: it stays when saturation is switched off.
+        return min(self.max_passivation_force, self.max_force)
 
     @property
     def steps(self) -> int:

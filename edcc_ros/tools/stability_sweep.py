@@ -49,7 +49,8 @@ def studies(quick: bool) -> dict[str, tuple[Protocol, tuple[float, ...]]]:
     """Study name -> (protocol, virtual damping values)."""
     base = Protocol()
     if quick:
-        base = base.with_(duration=1.0, approach_velocities=(0.0, 0.2))
+        # The same protocol on a coarser grid (every 4th stiffness of the full one), so its
+        # points are a subset of the full sweep's; only the grid and the studies shrink.
         return {'default': (base, DAMPING_QUICK),
                 'ideal': (base.with_(effects=Effects.none()), (0.0,))}
     out: dict[str, tuple[Protocol, tuple[float, ...]]] = {
@@ -154,8 +155,9 @@ def _at(points: list[dict[str, Any]], method: str, k: float, b: float = 0.0
 def summarize(doc: dict[str, Any]) -> dict[str, Any]:
     """Per study: largest stable K at B = 0, transparency at a common K, the claim's verdict.
 
-    The common stiffness is the largest grid K at which every passivated method is stable at
-    B = 0 (so the comparison is between stable renderings); none is reported there too.
+    The common stiffness is the largest grid K at which every passivated method that is
+    stable anywhere is stable at B = 0 (so the comparison is between stable renderings);
+    the others, and none, are reported there too, marked unstable where they are.
     """
     out: dict[str, Any] = {}
     for name, study in doc['studies'].items():
@@ -163,8 +165,9 @@ def summarize(doc: dict[str, Any]) -> dict[str, Any]:
         kmax = {m: largest_stable_stiffness(pts, m, 0.0) for m in METHODS}
         stable_fraction = {
             m: float(np.mean([p['stable'] for p in pts if p['method'] == m])) for m in METHODS}
+        # Over the passivated methods that have a stable range at all (strict EDCC may not).
         passivated = [k for k in (kmax[m] for m in PASSIVATED) if k is not None]
-        common = min(passivated) if len(passivated) == len(PASSIVATED) else None
+        common = min(passivated) if passivated else None
         transparency: dict[str, Any] = {}
         if common is not None:
             for m in METHODS:
@@ -294,11 +297,13 @@ def plot_transparency(path: Path, study: dict[str, Any], ks: list[float], title:
                         g[i, j] = p[key]
             grids[m] = g
         finite = np.concatenate([g[np.isfinite(g)] for g in grids.values()])
-        vmax = float(np.max(finite)) if finite.size else 1.0
+        # Clip at the 95th percentile: a few chattering points would wash out the rest.
+        vmax = float(np.percentile(finite, 95)) if finite.size else 1.0
         for col, m in enumerate(METHODS):
             ax = axes[row][col]
             mesh = ax.pcolormesh(np.arange(len(ks) + 1), np.arange(len(dampings) + 1),
-                                 grids[m], vmin=0.0, vmax=vmax or 1.0, cmap='viridis')
+                                 grids[m], vmin=0.0, vmax=vmax or 1.0, cmap='viridis',
+                                 shading='flat')
             ax.set_facecolor('#dddddd')
             ax.set_xticks(np.arange(0, len(ks), max(1, len(ks) // 4)) + 0.5)
             ax.set_xticklabels([f'{ks[j]:.0e}' for j in range(0, len(ks),
@@ -313,7 +318,7 @@ def plot_transparency(path: Path, study: dict[str, Any], ks: list[float], title:
             if row == len(TRANSPARENCY) - 1:
                 ax.set_xlabel('K [N/m]')
             fig.colorbar(mesh, ax=ax, fraction=0.046)
-    fig.suptitle(title + ' (grey: unstable)')
+    fig.suptitle(title + ' (grey: unstable; colour scale clipped at the 95th percentile)')
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -324,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='stability_sweep', description=__doc__.splitlines()[0])
     ap.add_argument('--out', type=Path, required=True, help='output directory')
     ap.add_argument('--quick', action='store_true',
-                    help='9 stiffnesses, 3 dampings, 2 approach cases, 1 s runs (< 1 min)')
+                    help='9 stiffnesses, 3 dampings, 2 studies, same protocol (< 1 min)')
     ap.add_argument('--workers', type=int, default=None,
                     help='worker processes (default: every core)')
     ap.add_argument('--stiffness-points', type=int, default=None,
