@@ -26,8 +26,9 @@ Protocol (defaults of :class:`Protocol`; every effect switchable in :class:`Effe
   N/m rising with grip force (Hajian & Howe 1997, "Identification of the mechanical
   impedance at the human finger tip", J. Biomech. Eng. 119(1)), and wrist/hand models of a
   stylus grasp with effective masses of the order of 0.1 kg (Kuchenbecker, Park & Niemeyer
-  2003, "Characterizing the human wrist for improved haptic interaction", IMECE). With the
-  hand switched off the human is the paper's constant 1 N force.
+  2003, "Characterizing the human wrist for improved haptic interaction", IMECE); the ranges
+  are quoted from memory, not from those papers' tables (docs/stability.md). With the hand
+  switched off the human is the paper's constant 1 N force.
 * **Approach.** Each grid point runs one case per approach velocity: the device starts
   1 mm in front of the surface moving at 0.05 m/s or 0.2 m/s (a slow and a brisk tap), and,
   for resting contact (velocity 0), at rest exactly at the surface, where the hand's preload
