@@ -13,6 +13,7 @@ EXECUTABLES = {
     'passivation': 'edcc_ros.nodes.passivation:main',
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
     'run_experiment': 'edcc_ros.tools.run_experiment:main',
+    'stability_sweep': 'edcc_ros.tools.stability_sweep:main',
 }
 
 setup(
