@@ -9,6 +9,9 @@ PACKAGE = 'edcc_ros'
 # executable name -> module:function; ``ros2 run edcc_ros <name>`` runs these.
 EXECUTABLES = {
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
+    'recorder': 'edcc_ros.nodes.recorder:main',
+    'analyze_bag': 'edcc_ros.tools.analyze_bag:main',
+    'recover_bag': 'edcc_ros.tools.recover_bag:main',
 }
 
 setup(

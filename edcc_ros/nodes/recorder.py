@@ -1,0 +1,552 @@
+"""Records the graph's topics into rosbag2 bags with ``rosbags``, without deserializing.
+
+``ros2 bag record`` does not come with the PyPI wheels, so this node writes bags that
+``ros2 bag info/play``, Foxglove Studio and ``rosbags`` open (docs/recording.md):
+
+- every topic is subscribed with ``raw=True``: the CDR bytes rclpy takes from the middleware
+  are written as they are, stamped with the middleware's reception time;
+- a topic is subscribed once a publisher of it is seen (its type and offered QoS come from the
+  graph), with a deep history so a slow moment of the recorder does not drop messages; the
+  offered QoS of its publishers goes into the bag's connection metadata for ``ros2 bag play``;
+- ``/parameter_events`` is always recorded, and every node found on the graph is asked for its
+  parameters once (``list_parameters``/``get_parameters``): the answer is written to
+  ``/parameter_events`` as one ``rcl_interfaces/msg/ParameterEvent`` whose
+  ``new_parameters`` hold all of that node's parameters. So the bag alone says which method,
+  variant, environment and gains produced it, and every later change follows as recorded;
+- every ``flush_period`` the pending data is made durable (mcap: the open chunk is closed and
+  the file flushed; sqlite3: the transaction is committed), which bounds what a SIGKILL loses;
+- on SIGINT, SIGTERM or the end of ``duration`` the bag is closed with its index and
+  ``metadata.yaml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import importlib
+import math
+import os
+from pathlib import Path
+import signal
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterEvent, SetParametersResult)
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import GetParameters, ListParameters
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness
+from rosbags.interfaces import QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import get_typestore, Stores
+
+#: What the graph publishes (docs/interfaces.md); relative names follow the recorder's namespace.
+DEFAULT_TOPICS = ['joint_states', 'environment/effort', 'effort_command', 'passivation/state',
+                  'sim_device/timing', 'device_driver/diagnostics', '/parameter_events']
+PARAMETER_EVENTS = '/parameter_events'
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+RELIABILITY = ('auto', 'reliable', 'best_effort')
+#: Messages taken per subscription in one drain: bounds the work of one callback.
+DRAIN_LIMIT = 64
+#: The profile every rclpy/rclcpp node publishes /parameter_events with.
+PARAMETER_EVENTS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                  history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                  durability=DurabilityPolicy.VOLATILE)
+
+
+def _qos_time(d: Any) -> QosTime:
+    sec, nsec = divmod(int(d.nanoseconds), 1_000_000_000)
+    return QosTime(sec, nsec)
+
+
+def to_bag_qos(q: QoSProfile) -> Qos:
+    """An rclpy QoS profile as rosbags writes it into the connection metadata.
+
+    rclpy's policy enums and rosbags' share their integer values (both mirror rmw's).
+    """
+    return Qos(history=QosHistory(int(q.history)), depth=int(q.depth),
+               reliability=QosReliability(int(q.reliability)),
+               durability=QosDurability(int(q.durability)), deadline=_qos_time(q.deadline),
+               lifespan=_qos_time(q.lifespan), liveliness=QosLiveliness(int(q.liveliness)),
+               liveliness_lease_duration=_qos_time(q.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions))
+
+
+def message_class(msgtype: str) -> Any:
+    """The Python class of ``pkg/msg/Type`` (rosidl_runtime_py is not on PyPI)."""
+    pkg, kind, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+def parameter_event(node: str, params: list[ParameterMsg], stamp_ns: int) -> ParameterEvent:
+    """A ParameterEvent that declares ``params`` of ``node``: how a snapshot is recorded."""
+    ev = ParameterEvent(node=node, new_parameters=params)
+    ev.stamp.sec, ev.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    return ev
+
+
+@dataclass
+class _Topic:
+    """One recorded topic: its subscription and its connection in the current bag file."""
+
+    name: str
+    msgtype: str = ''
+    qos: list[Qos] = field(default_factory=list)
+    conn: Connection | None = None
+    count: int = 0
+    subscribed: bool = False
+
+
+@dataclass
+class _Snapshot:
+    """Progress of the parameter query of one node."""
+
+    name: str
+    deadline: float
+    list_client: Any = None
+    get_client: Any = None
+    pending: bool = False
+    done: bool = False
+    failed: bool = False
+
+
+class Recorder(Node):
+    """Writes the configured topics into a rosbag2 bag (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        self._declare()
+        p = self._params
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        root = Path(p['output_dir'])
+        name = p['bag_name'] or time.strftime('edcc_%Y%m%d_%H%M%S')
+        #: The bag, or with splitting the directory that holds the bags ``<name>_<i>``.
+        self.path = root / name
+        if self.path.exists():
+            raise ValueError(f'output {self.path} exists already; choose another bag_name')
+        self._split = p['max_bag_size'] > 0 or p['max_bag_duration'] > 0.0
+        self._index = 0
+        self._writer: Writer | None = None
+        self._opened = 0.0
+        self.closed = False
+        self.finished = False
+        self._t0 = time.monotonic()
+        self._topics: dict[str, _Topic] = {}
+        for t in p['topics']:
+            full = self.resolve_topic_name(t)
+            self._topics.setdefault(full, _Topic(full))
+        # Parameters are the point of a bag: /parameter_events is always recorded.
+        self._topics.setdefault(PARAMETER_EVENTS, _Topic(PARAMETER_EVENTS))
+        self._snapshots: dict[str, _Snapshot] = {}
+        #: The latest parameters of every node seen, so each split starts with all of them.
+        self._known: dict[str, dict[str, ParameterMsg]] = {}
+        self._raw: list[tuple[_Topic, Any]] = []
+        self._open_bag()
+        self._snapshot_self()
+        self._status_pub = self.create_publisher(DiagnosticArray, '~/status', 10)
+        self._discover()
+        self.create_timer(p['discovery_period'], self._discover)
+        self.create_timer(p['flush_period'], self._flush)
+        self.create_timer(1.0, self._publish_status)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.get_logger().info(f'recording {len(self._topics)} topics into {self.path} '
+                               f'({p["storage"]})')
+
+    # -- parameters ----------------------------------------------------------------------
+
+    def _declare(self) -> None:
+        specs: list[tuple[str, Any, str, bool, tuple[float, float] | None]] = [
+            ('topics', DEFAULT_TOPICS, 'topics to record; relative names follow this node\'s '
+             'namespace; /parameter_events is always added', True, None),
+            ('storage', 'mcap', 'storage plugin: mcap or sqlite3', True, None),
+            ('output_dir', 'bags', 'directory in which the bag directory is created', True,
+             None),
+            ('bag_name', '', 'name of the bag directory (must not exist); empty: '
+             'edcc_YYYYmmdd_HHMMSS', True, None),
+            ('bag_version', 9, 'rosbag2 metadata version (8 or 9)', True, (8, 9)),
+            ('max_bag_size', 0, 'split when the bag file exceeds this size [bytes], checked '
+             'every flush_period; 0: no split', True, (0, 2**62)),
+            ('max_bag_duration', 0.0, 'split after this long [s], checked every flush_period; '
+             '0: no split', True, (0.0, 1e9)),
+            ('flush_period', 1.0, 'make recorded data durable this often [s]: bounds what a '
+             'SIGKILL loses', True, (0.01, 3600.0)),
+            ('reliability', 'auto', 'subscription reliability: auto (reliable if every '
+             'publisher offers reliable, else best effort), reliable or best_effort', True,
+             None),
+            ('queue_depth', 1000, 'history depth of each subscription [messages]', True,
+             (1, 100000)),
+            ('discovery_period', 0.1, 'how often new topics and nodes are looked for [s]',
+             True, (0.01, 60.0)),
+            ('parameter_timeout', 10.0, 'how long a new node\'s parameter services are waited '
+             'for [s]', True, (0.0, 3600.0)),
+            ('drain', True, 'in each message callback, also take what has arrived on the '
+             'other topics (fewer executor wake-ups: less CPU)', True, None),
+            ('duration', 0.0, 'stop and close the bag after this long [s]; 0: until SIGINT '
+             'or SIGTERM', True, (0.0, 1e9)),
+        ]
+        self._params: dict[str, Any] = {}
+        for name, default, text, read_only, rng in specs:
+            desc = ParameterDescriptor(description=text, read_only=read_only)
+            if rng is not None and isinstance(default, int):
+                desc.integer_range = [IntegerRange(from_value=int(rng[0]),
+                                                   to_value=int(rng[1]))]
+            elif rng is not None:
+                desc.floating_point_range = [FloatingPointRange(from_value=rng[0],
+                                                                to_value=rng[1])]
+            value = self.declare_parameter(name, default, desc).value
+            self._params[name] = list(value) if isinstance(default, list) else value
+        for name, value in self._params.items():
+            reason = self._invalid(name, value)
+            if reason:
+                raise ValueError(reason)
+
+    def _invalid(self, name: str, value: Any) -> str:
+        """Why ``value`` is not acceptable for ``name``, or ''."""
+        if name == 'storage' and value not in STORAGES:
+            return f'storage must be one of {", ".join(STORAGES)}, got {value!r}'
+        if name == 'reliability' and value not in RELIABILITY:
+            return f'reliability must be one of {", ".join(RELIABILITY)}, got {value!r}'
+        if name == 'bag_version' and value not in (8, 9):
+            return f'bag_version must be 8 or 9, got {value!r}'
+        if name == 'topics' and (not value or any(not t for t in value)):
+            return 'topics must be a non-empty list of topic names'
+        if name == 'output_dir' and not value:
+            return 'output_dir must not be empty'
+        if name in ('max_bag_size', 'max_bag_duration', 'duration', 'parameter_timeout') \
+                and not (value >= 0 and math.isfinite(value)):
+            return f'{name} must be finite and >= 0, got {value!r}'
+        if name in ('flush_period', 'discovery_period', 'queue_depth') and not value > 0:
+            return f'{name} must be > 0, got {value!r}'
+        return ''
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for prm in params:
+            if prm.name not in self._params:
+                continue
+            if type(prm.value) is not type(self._params[prm.name]):
+                return SetParametersResult(successful=False, reason=(
+                    f'{prm.name} must be of type {type(self._params[prm.name]).__name__}'))
+            reason = self._invalid(prm.name, prm.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        # Every parameter is read-only (rclpy refuses changes before this runs); the check
+        # stays so that one made writable later is validated.
+        for prm in params:
+            if prm.name in self._params:
+                self._params[prm.name] = prm.value
+        return SetParametersResult(successful=True)
+
+    # -- bag files -----------------------------------------------------------------------
+
+    def _bag_path(self) -> Path:
+        return self.path / f'{self.path.name}_{self._index}' if self._split else self.path
+
+    def _open_bag(self) -> None:
+        path = self._bag_path()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer = Writer(path, version=self._params['bag_version'],
+                        storage_plugin=STORAGES[self._params['storage']])
+        writer.open()
+        self._writer = writer
+        self._opened = time.monotonic()
+        for topic in self._topics.values():
+            topic.conn = None
+            if topic.msgtype:
+                self._connect(topic)
+        if PARAMETER_EVENTS in self._topics and not self._topics[PARAMETER_EVENTS].msgtype:
+            pe = self._topics[PARAMETER_EVENTS]
+            pe.msgtype = 'rcl_interfaces/msg/ParameterEvent'
+            pe.qos = [to_bag_qos(PARAMETER_EVENTS_QOS)]
+            self._connect(pe)
+
+    def _snapshot_self(self) -> None:
+        """This node's own parameters: where the recording settings are seen in the bag."""
+        params = [p.to_parameter_msg() for p in self._parameters.values()]
+        self._write_parameters(self.get_fully_qualified_name(), params, time.time_ns())
+
+    def _connect(self, topic: _Topic) -> None:
+        assert self._writer is not None
+        topic.conn = self._writer.add_connection(
+            topic.name, topic.msgtype, typestore=self._typestore, serialization_format='cdr',
+            offered_qos_profiles=topic.qos)
+
+    def _flush(self) -> None:
+        """Make what was written durable; split if a limit is reached. Runs on a timer."""
+        writer = self._writer
+        if writer is None or writer.storage is None:
+            return
+        storage: Any = writer.storage
+        # rosbags buffers an mcap chunk of up to 1 MiB and keeps sqlite3's transaction open
+        # until close; both would be lost on SIGKILL. These are its storage objects' own
+        # members (rosbags 0.11): close_chunk() is what close() calls.
+        if hasattr(storage, 'close_chunk'):
+            if any(storage.chunk.msgs.values()):
+                storage.close_chunk()
+            storage.bio.flush()
+        elif hasattr(storage, 'conn'):
+            storage.conn.commit()
+        p = self._params
+        if self._split:
+            size = os.path.getsize(storage.path)
+            if (p['max_bag_size'] and size >= p['max_bag_size']) or (
+                    p['max_bag_duration'] and
+                    time.monotonic() - self._opened >= p['max_bag_duration']):
+                writer.close()
+                self._index += 1
+                self._open_bag()
+                # Each bag says on its own which parameters produced it.
+                self._snapshot_self()
+                stamp = time.time_ns()
+                for node, known in self._known.items():
+                    self._write_parameters(node, list(known.values()), stamp)
+        if p['duration'] and time.monotonic() - self._t0 >= p['duration']:
+            self.finished = True
+
+    def close(self) -> None:
+        """Stop recording and close the bag (index and metadata.yaml written). Idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        if self._writer is not None:
+            # What had reached this process when the run ended belongs in the bag too.
+            self._drain(self._writer, self._params['queue_depth'])
+        self._raw.clear()
+        for sub in list(self.subscriptions):
+            self.destroy_subscription(sub)
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages recorded per topic since start (all splits)."""
+        return {t.name: t.count for t in self._topics.values()}
+
+    # -- subscriptions -------------------------------------------------------------------
+
+    def _callback(self, topic: _Topic) -> Callable[[bytes, dict[str, Any]], None]:
+        if topic.name == PARAMETER_EVENTS:
+            return self._on_parameter_event
+
+        # The hot path: no logging, no allocation beyond what rclpy and rosbags need.
+        def on_message(raw: bytes, info: dict[str, Any]) -> None:
+            writer = self._writer
+            if writer is not None and topic.conn is not None:
+                writer.write(topic.conn, info['received_timestamp'], raw)
+                topic.count += 1
+                if self._params['drain']:
+                    self._drain(writer)
+        return on_message
+
+    def _drain(self, writer: Writer, limit: int = DRAIN_LIMIT) -> None:
+        """Take what else has arrived on every raw subscription, up to ``limit`` each.
+
+        The executor's cost is per wake-up (it rebuilds its wait set in Python), not per
+        message; the graph publishes its four topics within microseconds, so one wake-up can
+        write them all. A subscription drained here is simply found empty by the executor.
+        """
+        for topic, sub in self._raw:
+            conn = topic.conn
+            if conn is None:
+                continue
+            with sub.handle:
+                for _ in range(limit):
+                    got = sub.handle.take_message(sub.msg_type, True)
+                    if got is None:
+                        break
+                    writer.write(conn, got[1]['received_timestamp'], got[0])
+                    topic.count += 1
+
+    def _on_parameter_event(self, raw: bytes, info: dict[str, Any]) -> None:
+        # Rare (a change, a new node): worth deserializing to keep the parameters known.
+        topic = self._topics[PARAMETER_EVENTS]
+        if self._writer is None or topic.conn is None:
+            return
+        self._writer.write(topic.conn, info['received_timestamp'], raw)
+        topic.count += 1
+        ev = deserialize_message(raw, ParameterEvent)
+        known = self._known.setdefault(ev.node, {})
+        for prm in list(ev.new_parameters) + list(ev.changed_parameters):
+            known[prm.name] = prm
+        for prm in ev.deleted_parameters:
+            known.pop(prm.name, None)
+
+    def _write_parameters(self, node: str, params: list[ParameterMsg], stamp: int) -> None:
+        pe = self._topics[PARAMETER_EVENTS]
+        if self._writer is None or pe.conn is None:
+            return
+        self._writer.write(pe.conn, stamp, serialize_message(
+            parameter_event(node, params, stamp)))
+        pe.count += 1
+
+    def _discover(self) -> None:
+        """Subscribe to configured topics that got publishers; query new nodes' parameters."""
+        if self.closed:
+            return
+        for topic in self._topics.values():
+            if not topic.subscribed:
+                self._try_subscribe(topic)
+        now = time.monotonic()
+        me = self.get_fully_qualified_name()
+        for name, ns in self.get_node_names_and_namespaces():
+            fqn = ns.rstrip('/') + '/' + name
+            if fqn != me and fqn not in self._snapshots:
+                self._snapshots[fqn] = _Snapshot(fqn, now + self._params['parameter_timeout'])
+        for snap in self._snapshots.values():
+            if snap.done or snap.pending or snap.failed:
+                continue
+            if now <= snap.deadline:
+                self._query(snap)
+            elif snap.list_client is not None:  # no parameter services: give up on it
+                self.destroy_client(snap.list_client)
+                self.destroy_client(snap.get_client)
+                snap.list_client = snap.get_client = None
+                snap.failed = True
+
+    def _try_subscribe(self, topic: _Topic) -> None:
+        infos = self.get_publishers_info_by_topic(topic.name)
+        if not infos and topic.name != PARAMETER_EVENTS:
+            return
+        if infos:
+            msgtype = infos[0].topic_type
+            if any(i.topic_type != msgtype for i in infos):
+                return  # mixed types on one topic: wait until it is unambiguous
+            try:
+                self._typestore.generate_msgdef(msgtype, ros_version=2)
+                cls = message_class(msgtype)
+            except Exception as exc:  # noqa: BLE001 - unknown type: say so once, skip it
+                self.get_logger().error(f'cannot record {topic.name} ({msgtype}): {exc}')
+                topic.subscribed = True
+                return
+            offered = [i.qos_profile for i in infos]
+        else:
+            msgtype, cls, offered = ('rcl_interfaces/msg/ParameterEvent', ParameterEvent,
+                                     [PARAMETER_EVENTS_QOS])
+        mode = self._params['reliability']
+        if mode == 'auto':
+            # A reliable reader does not match a best-effort writer; rosbag2 decides alike.
+            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+        else:
+            reliable = mode == 'reliable'
+        durable = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self._params['queue_depth'],
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
+                        else DurabilityPolicy.VOLATILE))
+        if topic.msgtype != msgtype or topic.conn is None:
+            topic.msgtype = msgtype
+            topic.qos = [to_bag_qos(q) for q in offered]
+            self._connect(topic)
+        sub = self.create_subscription(cls, topic.name, self._callback(topic), qos, raw=True)
+        if topic.name != PARAMETER_EVENTS:
+            self._raw.append((topic, sub))
+        topic.subscribed = True
+
+    # -- parameter snapshots -------------------------------------------------------------
+
+    def _query(self, snap: _Snapshot) -> None:
+        if snap.list_client is None:
+            snap.list_client = self.create_client(ListParameters, f'{snap.name}/list_parameters')
+            snap.get_client = self.create_client(GetParameters, f'{snap.name}/get_parameters')
+        if not (snap.list_client.service_is_ready() and snap.get_client.service_is_ready()):
+            return
+        snap.pending = True
+        future = snap.list_client.call_async(ListParameters.Request(depth=0))
+        future.add_done_callback(lambda f: self._listed(snap, f))
+
+    def _listed(self, snap: _Snapshot, future: Future) -> None:
+        result = future.result()
+        if result is None or self.closed:
+            snap.pending = False
+            return
+        names = list(result.result.names)
+        req = GetParameters.Request(names=names)
+        fut = snap.get_client.call_async(req)
+        fut.add_done_callback(lambda f: self._got(snap, names, f))
+
+    def _got(self, snap: _Snapshot, names: list[str], future: Future) -> None:
+        snap.pending = False
+        result = future.result()
+        if result is None or self._writer is None:
+            return
+        params = [ParameterMsg(name=n, value=v) for n, v in zip(names, result.values)]
+        known = self._known.setdefault(snap.name, {})
+        for prm in params:
+            # An event that arrived while the query was on its way is newer: keep it.
+            known.setdefault(prm.name, prm)
+        self._write_parameters(snap.name, params, time.time_ns())
+        snap.done = True
+        # Every entity costs the executor time at each wake-up: drop the clients now.
+        self.destroy_client(snap.list_client)
+        self.destroy_client(snap.get_client)
+        snap.list_client = snap.get_client = None
+
+    # -- status --------------------------------------------------------------------------
+
+    def _publish_status(self) -> None:
+        if self.closed:
+            return
+        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
+                              message=f'recording into {self.path}')
+        st.values = [KeyValue(key='bag', value=str(self._bag_path()))]
+        st.values += [KeyValue(key=f'messages {t.name}', value=str(t.count))
+                      for t in self._topics.values()]
+        st.values.append(KeyValue(key='parameters of', value=','.join(
+            sorted(s.name for s in self._snapshots.values() if s.done))))
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._status_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """``recorder`` executable: record until SIGINT, SIGTERM or ``duration``; close the bag."""
+    # rclpy's own handlers would shut the context down at once; ours let close() first take
+    # what is still queued in the subscriptions.
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: object) -> None:
+        stop.set()
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    node: Recorder | None = None
+    code = 0
+    try:
+        node = Recorder()
+        # rclpy 7.1.6's EventsExecutor was measured here: it never delivered to subscriptions
+        # created after add_node and crashed on shutdown (SystemError), so not that one.
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        # The timeout returns to Python regularly, so a signal is acted on within 0.1 s.
+        while rclpy.ok() and not node.finished and not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            print(f'recorder: closed {node.path}: ' + ', '.join(
+                f'{k} {v}' for k, v in node.counts.items()), file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

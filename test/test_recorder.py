@@ -1,0 +1,158 @@
+"""The recorder node: complete bags, exact message counts, parameters, QoS, signals, 1 kHz."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+import select
+import signal
+import time
+from typing import Iterator
+
+import pytest
+from rosbags.interfaces import QosReliability
+
+from recording_helpers import (bag_contents, cpu_seconds, graph_report, GRAPH_TOPICS, NS,
+                               start_graph, start_recorder, StatusProbe, stop)
+from edcc_ros.tools.analyze_bag import bag_paths
+
+STEPS = 1000
+DT_NS = 1_000_000
+GRAPH, RECORDER = f'{NS}/synthetic_graph', f'{NS}/recorder'
+
+
+@pytest.fixture
+def probe() -> Iterator[StatusProbe]:
+    p = StatusProbe()
+    yield p
+    p.close()
+
+
+def _all_recorded(probe: StatusProbe, n: int) -> bool:
+    return all(probe.count(t) >= n for t in GRAPH_TOPICS)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_bag_holds_exactly_the_published_messages(tmp_path: Path, probe: StatusProbe,
+                                                  storage: str) -> None:
+    rec = start_recorder(tmp_path, 'run', storage)
+    graph = start_graph('--scenario', 'wall_800', '--method', 'edcc', '--steps', str(STEPS),
+                        '--rate', '1000', '--qos', 'reliable', '--linger')
+    try:
+        probe.wait(lambda: _all_recorded(probe, STEPS)
+                   and GRAPH in probe.values.get('parameters of', '').split(','),
+                   30.0, f'{STEPS} messages per topic and a parameter snapshot')
+        code, err = stop(rec, signal.SIGINT)
+    finally:
+        report = graph_report(graph, 20.0)
+        stop(rec, signal.SIGKILL)
+    assert code == 0, err
+    assert 'Traceback' not in err
+    assert report['published'] == STEPS
+    bag = tmp_path / 'run'
+    meta = (bag / 'metadata.yaml').read_text()
+    assert f'storage_identifier: {storage}' in meta
+    stamps, params, info = bag_contents(bag)
+    expected = [k * DT_NS for k in range(STEPS)]
+    for topic in GRAPH_TOPICS:
+        assert stamps[topic] == expected, topic  # every sample once, in order, none extra
+    assert info['message_count'] == info['messages']  # metadata.yaml agrees with the file
+    # The bag alone names the method that produced it, and how it was recorded.
+    assert params[GRAPH]['method'] == 'edcc'
+    assert params[GRAPH]['variant'] == 'dissipative'
+    assert params[GRAPH]['scenario'] == 'wall_800'
+    assert params[RECORDER]['storage'] == storage
+    # Offered QoS is in the connection metadata, for `ros2 bag play`.
+    qos = info['connections'][GRAPH_TOPICS[0]].ext.offered_qos_profiles
+    assert qos and qos[0].reliability == QosReliability.RELIABLE
+
+
+def test_sigint_mid_run_leaves_a_complete_bag(tmp_path: Path, probe: StatusProbe) -> None:
+    """SIGINT right after the graph's last publish, before the recorder has caught up.
+
+    The graph stops after ``steps`` samples but stays up (its node and topics live on, as
+    mid-run); the recorder is signalled at once, so what it still had queued must be taken
+    and written before the bag is closed. It splits every 0.5 s as well, so the signal lands
+    in a recording of several parts.
+    """
+    steps = 2500
+    rec = start_recorder(tmp_path, 'cut', 'mcap', params=['max_bag_duration:=0.5'])
+    graph = start_graph('--scenario', 'prolonged', '--method', 'tdpa', '--steps', str(steps),
+                        '--rate', '1000', '--qos', 'reliable', '--linger')
+    try:
+        out = graph.stdout
+        assert out is not None
+        ready, _, _ = select.select([out], [], [], 60.0)  # the graph's report: all published
+        assert ready, 'the graph did not finish'
+        line = out.readline()
+        code, err = stop(rec, signal.SIGINT)
+    finally:
+        stop(graph, signal.SIGTERM)
+        stop(rec, signal.SIGKILL)
+    assert f'"published": {steps}' in line, line
+    assert code == 0, err
+    assert 'Traceback' not in err
+    parts = bag_paths(tmp_path / 'cut')
+    assert len(parts) >= 2
+    merged: dict[str, list[int]] = {}
+    for part in parts:
+        stamps, params, info = bag_contents(part)
+        assert info['message_count'] == info['messages']
+        if stamps:  # every part with samples names the method
+            assert params[GRAPH]['method'] == 'tdpa', part
+        for topic, s in stamps.items():
+            merged.setdefault(topic, []).extend(s)
+    for topic in GRAPH_TOPICS:
+        # Exactly what was published before the signal, once each, in order.
+        assert merged[topic] == [k * DT_NS for k in range(steps)], topic
+        assert f'{topic} {steps},' in err  # and what the recorder said on closing
+
+
+def test_rejects_a_bad_parameter_with_a_reason(tmp_path: Path) -> None:
+    rec = start_recorder(tmp_path, 'bad', 'tape')
+    _, err = rec.communicate(timeout=30.0)  # it stops by itself
+    code = rec.returncode
+    assert code == 2
+    assert 'storage must be one of mcap, sqlite3' in err
+    assert 'Traceback' not in err
+    assert not (tmp_path / 'bad').exists()
+
+
+def test_realtime_1khz_30s_no_drops_and_cpu_reported(tmp_path: Path,
+                                                    probe: StatusProbe) -> None:
+    """Four streams at 1 kHz in real time for 30 s, every message in the bag.
+
+    The graph offers reliable, keep last 100 here and the recorder matches it (reliability
+    auto). With the real-time contract's best effort, keep last 1 the bag was measured to lose
+    0-31 of 120000 messages under CPU load (docs/recording.md): not a guarantee to test.
+    """
+    steps = 30000
+    rec = start_recorder(tmp_path, 'rt', 'mcap')
+    graph = start_graph('--scenario', 'prolonged', '--method', 'edcc', '--steps', str(steps),
+                        '--rate', '1000', '--qos', 'reliable')
+    try:
+        probe.wait(lambda: probe.count(GRAPH_TOPICS[0]) > 0, 60.0, 'the first sample')
+        cpu0, t0 = cpu_seconds(rec.pid), time.monotonic()
+        out = graph.stdout
+        assert out is not None
+        # The graph prints its report when it has published everything.
+        ready, _, _ = select.select([out], [], [], 120.0)
+        assert ready, 'the graph did not finish'
+        line = out.readline()
+        cpu1, t1 = cpu_seconds(rec.pid), time.monotonic()
+        probe.wait(lambda: _all_recorded(probe, steps), 10.0, 'the last samples')
+        code, err = stop(rec, signal.SIGINT)
+    finally:
+        stop(graph, signal.SIGTERM)
+        stop(rec, signal.SIGKILL)
+    assert code == 0, err
+    assert '"published": 30000' in line, line
+    stamps, _, info = bag_contents(tmp_path / 'rt')
+    for topic in GRAPH_TOPICS:
+        assert stamps[topic] == [k * DT_NS for k in range(steps)], topic
+    cpu = 100.0 * (cpu1 - cpu0) / (t1 - t0)
+    rate = 4 * steps / (t1 - t0)
+    print(f'\nrecorder CPU: {cpu:.1f} % of one core over {t1 - t0:.1f} s '
+          f'({rate:.0f} messages/s, {1e6 * (cpu1 - cpu0) / (4 * steps):.0f} us per message)')
+    assert math.isfinite(cpu) and cpu > 0.0
+    assert t1 - t0 >= 28.0  # it really ran in real time (t0 is known to the 1 Hz status)
