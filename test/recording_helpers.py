@@ -33,6 +33,25 @@ GRAPH_TOPICS = tuple(f'{NS}/{t}' for t in ('joint_states', 'environment/effort',
                                            'effort_command', 'passivation/state'))
 
 
+_STARTED: list[subprocess.Popen[str]] = []
+
+
+def reap() -> None:
+    """SIGKILL every process these helpers started that still runs (teardown of a failed
+    test), so no recorder or graph outlives its test."""
+    while _STARTED:
+        proc = _STARTED.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10.0)
+
+
+def _popen(args: list[str]) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _STARTED.append(proc)
+    return proc
+
+
 def start_recorder(out: Path, name: str, storage: str = 'mcap', ns: str = NS,
                    params: Sequence[str] = ()) -> subprocess.Popen[str]:
     args = [sys.executable, '-m', 'edcc_ros.nodes.recorder', '--ros-args',
@@ -43,14 +62,14 @@ def start_recorder(out: Path, name: str, storage: str = 'mcap', ns: str = NS,
         args += ['-p', p]
     if ns:
         args += ['-r', f'__ns:={ns}']
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return _popen(args)
 
 
 def start_graph(*args: str, ns: str = NS) -> subprocess.Popen[str]:
     cmd = [sys.executable, str(HERE / 'synthetic_graph.py'), *args]
     if ns:
         cmd += ['--ros-args', '-r', f'__ns:={ns}']
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return _popen(cmd)
 
 
 def graph_report(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:

@@ -11,7 +11,8 @@ from typing import Iterator
 
 import pytest
 
-from recording_helpers import graph_report, NS, start_graph, start_recorder, StatusProbe, stop
+from recording_helpers import (graph_report, NS, reap, start_graph, start_recorder,
+                               StatusProbe, stop)
 from synthetic_graph import messages
 from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario
@@ -45,10 +46,13 @@ def bags(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
             code, err = stop(rec, signal.SIGINT)
             assert code == 0, err
     finally:
-        for ns in recs:
-            graph_report(graphs[ns], 20.0)
-            stop(recs[ns], signal.SIGKILL)
-            probes[ns].close()
+        try:
+            for ns in recs:
+                graph_report(graphs[ns], 20.0)
+        finally:
+            reap()
+            for p in probes.values():
+                p.close()
     yield {method: out / method for _, method, _ in RUNS}
 
 

@@ -13,7 +13,7 @@ import pytest
 from rosbags.interfaces import QosReliability
 
 from recording_helpers import (bag_contents, cpu_seconds, graph_report, GRAPH_TOPICS, NS,
-                               start_graph, start_recorder, StatusProbe, stop)
+                               reap, start_graph, start_recorder, StatusProbe, stop)
 from edcc_ros.tools.analyze_bag import bag_paths
 
 STEPS = 1000
@@ -25,6 +25,7 @@ GRAPH, RECORDER = f'{NS}/synthetic_graph', f'{NS}/recorder'
 def probe() -> Iterator[StatusProbe]:
     p = StatusProbe()
     yield p
+    reap()
     p.close()
 
 
@@ -110,7 +111,10 @@ def test_sigint_mid_run_leaves_a_complete_bag(tmp_path: Path, probe: StatusProbe
 
 def test_rejects_a_bad_parameter_with_a_reason(tmp_path: Path) -> None:
     rec = start_recorder(tmp_path, 'bad', 'tape')
-    _, err = rec.communicate(timeout=30.0)  # it stops by itself
+    try:
+        _, err = rec.communicate(timeout=30.0)  # it stops by itself
+    finally:
+        reap()
     code = rec.returncode
     assert code == 2
     assert 'storage must be one of mcap, sqlite3' in err
