@@ -5,8 +5,9 @@
     .venv/bin/python test/bench_recorder.py qos --qos best_effort --seconds 30
 
 ``kill``: the synthetic graph publishes its four topics at 1 kHz (reliable); after
-``--seconds`` (plus a random fraction of ``--flush-period``) the recorder gets SIGKILL and the graph SIGTERM at once; the bag is
-rewritten with recover_bag and its joint_states count compared with what was published.
+``--seconds`` (plus a random fraction of ``--flush-period``) the recorder gets SIGKILL and
+the graph SIGTERM at once; the bag is rewritten with recover_bag and its joint_states count
+compared with what was published.
 ``qos``: a 1 kHz run of ``--seconds``; messages missing from the bag per topic, and the
 recorder's CPU use.
 """

@@ -43,9 +43,11 @@ from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.simulation import simulate, Trajectory
 
 QOS = {
-    # docs/interfaces.md: lockstep and real time.
+    # docs/interfaces.md: lockstep and real time. Lockstep keeps the last 1000 (as the nodes
+    # do): a reliable writer drops what a reader has not acknowledged within its depth, and a
+    # recorder sharing two cores with a 1 kHz graph can lag by more than 100 ms.
     'reliable': QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                           history=HistoryPolicy.KEEP_LAST, depth=100,
+                           history=HistoryPolicy.KEEP_LAST, depth=1000,
                            durability=DurabilityPolicy.VOLATILE),
     'best_effort': QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                               history=HistoryPolicy.KEEP_LAST, depth=1,

@@ -34,7 +34,9 @@ def bags(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
     steps = get_scenario(SCENARIO).steps
     probes = {ns: StatusProbe(ns) for ns, _, _ in RUNS}
     recs = {ns: start_recorder(out, method, storage, ns=ns) for ns, method, storage in RUNS}
-    graphs = {ns: start_graph('--scenario', SCENARIO, '--method', method, '--rate', '1000',
+    # 500 Hz: the stamps are k * dt whatever the pace; two graphs and two recorders share
+    # two cores here.
+    graphs = {ns: start_graph('--scenario', SCENARIO, '--method', method, '--rate', '500',
                               '--qos', 'reliable', '--linger', ns=ns)
               for ns, method, _ in RUNS}
     try:

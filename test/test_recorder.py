@@ -33,9 +33,9 @@ def _all_recorded(probe: StatusProbe, n: int) -> bool:
     return all(probe.count(t) >= n for t in GRAPH_TOPICS)
 
 
-@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+@pytest.mark.parametrize('storage,sig', [('mcap', signal.SIGINT), ('sqlite3', signal.SIGTERM)])
 def test_bag_holds_exactly_the_published_messages(tmp_path: Path, probe: StatusProbe,
-                                                  storage: str) -> None:
+                                                  storage: str, sig: int) -> None:
     rec = start_recorder(tmp_path, 'run', storage)
     graph = start_graph('--scenario', 'wall_800', '--method', 'edcc', '--steps', str(STEPS),
                         '--rate', '1000', '--qos', 'reliable', '--linger')
@@ -43,7 +43,7 @@ def test_bag_holds_exactly_the_published_messages(tmp_path: Path, probe: StatusP
         probe.wait(lambda: _all_recorded(probe, STEPS)
                    and GRAPH in probe.values.get('parameters of', '').split(','),
                    30.0, f'{STEPS} messages per topic and a parameter snapshot')
-        code, err = stop(rec, signal.SIGINT)
+        code, err = stop(rec, sig)
     finally:
         report = graph_report(graph, 20.0)
         stop(rec, signal.SIGKILL)
@@ -126,9 +126,9 @@ def test_realtime_1khz_30s_no_drops_and_cpu_reported(tmp_path: Path,
                                                     probe: StatusProbe) -> None:
     """Four streams at 1 kHz in real time for 30 s, every message in the bag.
 
-    The graph offers reliable, keep last 100 here and the recorder matches it (reliability
+    The graph offers reliable, keep last 1000 here and the recorder matches it (reliability
     auto). With the real-time contract's best effort, keep last 1 the bag was measured to lose
-    0-31 of 120000 messages under CPU load (docs/recording.md): not a guarantee to test.
+    up to 922 of 120000 messages under CPU load (docs/recording.md): not a guarantee.
     """
     steps = 30000
     rec = start_recorder(tmp_path, 'rt', 'mcap')
