@@ -160,3 +160,15 @@ def test_realtime_1khz_30s_no_drops_and_cpu_reported(tmp_path: Path,
           f'({rate:.0f} messages/s, {1e6 * (cpu1 - cpu0) / (4 * steps):.0f} us per message)')
     assert math.isfinite(cpu) and cpu > 0.0
     assert t1 - t0 >= 28.0  # it really ran in real time (t0 is known to the 1 Hz status)
+
+
+def test_duration_ends_the_run_with_a_complete_bag(tmp_path: Path) -> None:
+    rec = start_recorder(tmp_path, 'short', 'sqlite3', params=['duration:=1.0'])
+    try:
+        _, err = rec.communicate(timeout=30.0)  # it stops by itself
+    finally:
+        reap()
+    assert rec.returncode == 0, err
+    _, params, info = bag_contents(tmp_path / 'short')
+    assert info['message_count'] == info['messages'] >= 1
+    assert params[RECORDER]['duration'] == 1.0

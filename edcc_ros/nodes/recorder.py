@@ -310,8 +310,6 @@ class Recorder(Node):
                 stamp = time.time_ns()
                 for node, known in self._known.items():
                     self._write_parameters(node, list(known.values()), stamp)
-        if p['duration'] and time.monotonic() - self._t0 >= p['duration']:
-            self.finished = True
 
     def close(self) -> None:
         """Stop recording and close the bag (index and metadata.yaml written). Idempotent."""
@@ -394,6 +392,8 @@ class Recorder(Node):
         """Subscribe to configured topics that got publishers; query new nodes' parameters."""
         if self.closed:
             return
+        if self._params['duration'] and time.monotonic() - self._t0 >= self._params['duration']:
+            self.finished = True
         for topic in self._topics.values():
             if not topic.subscribed:
                 self._try_subscribe(topic)

@@ -244,12 +244,14 @@ def _method(params: dict[str, dict[str, Any]], history: list[tuple[str, str, Any
 
 def _curve(run: BagRun, spatial: bool, label: str, color: str | None) -> Curve:
     r = run.record
-    end = r.steps
+    start, end = 0, r.steps
     if spatial:
-        # The single press and release the paper's spatial figures show.
-        _, ex = first_contact_span(r.position - run.surface)
+        # The single press and release the paper's spatial figures show, with 30 samples
+        # either side (not the free approach, which would squeeze the wall into a corner).
+        c, ex = first_contact_span(r.position - run.surface)
+        start = 0 if c is None else max(0, c - 30)
         end = r.steps if ex is None else min(r.steps, ex + 30)
-    s = slice(0, end)
+    s = slice(start, end)
     return Curve(label=label, time=r.time[s], position=r.position[s],
                  force=r.applied_force[s], energy=r.state['energy'][s],
                  passivation_force=r.state['passivation_force'][s], surface=run.surface,
