@@ -2,7 +2,11 @@
 
 Each node runs in its own process (as ``ros2 launch`` would), or all in one process on one
 executor with ``--composed``. An in-process collector subscribes to ``joint_states`` and
-``passivation/state``; the metrics are computed from those messages alone.
+``passivation/state``; the metrics are computed from those messages alone. The ``recorder``
+(its own process) writes every topic into ``DIR/bag`` unless ``--no-bag``.
+
+Start-up order: recorder, environment and passivation first; the device last, once the
+runner sees the observers subscribed, so that sample 0 reaches everyone the first time.
 
 Usage::
 
@@ -15,6 +19,7 @@ import argparse
 import json
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import threading
@@ -73,6 +78,31 @@ def _subprocess_env() -> dict[str, str]:
     return env
 
 
+def _spawn(module: str, log: Path, ros_args: list[str]) -> 'subprocess.Popen[bytes]':
+    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', *ros_args],
+                            env=_subprocess_env(), stdout=open(log, 'wb'),
+                            stderr=subprocess.STDOUT)
+
+
+def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
+                    procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
+    """Until the observers subscribe to passivation/state and the loop's nodes to joint_states.
+
+    The recorder subscribes to a topic only once it sees a publisher, so it joins
+    joint_states after the device is up; the device's own ``wait_for_subscribers`` covers it.
+    """
+    while time.monotonic() < deadline:
+        crashed = [n for n, p in procs.items() if p.poll() is not None]
+        if crashed:
+            raise RuntimeError(f'node(s) {crashed} exited during start-up; see their logs')
+        if (node.count_subscribers('passivation/state') >= observers
+                and node.count_subscribers('joint_states') >= 3
+                and node.count_publishers('effort_command') >= 1):
+            return
+        executor.spin_once(timeout_sec=0.02)
+    raise TimeoutError('the graph did not come up in time')
+
+
 def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     scenario = get_scenario(args.scenario)
     params = default_parameters()
@@ -80,7 +110,7 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
                                             args.duration).items():
         params.setdefault(node, {}).update(values)
     # Observers must be connected before the first sample: the collector (+ recorder).
-    observers = 1
+    observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers
     params['passivation']['wait_for_subscribers'] = observers
     for item in args.param or []:
@@ -109,21 +139,30 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     procs: dict[str, subprocess.Popen[bytes]] = {}
     composed: list[Any] = []
     steps = int(round(params['sim_device']['duration'] * params['sim_device']['rate_hz']))
+    observers = params['passivation']['wait_for_subscribers']
     t0 = time.monotonic()
     deadline = t0 + args.timeout
-    try:
+    device = next(s.name for s in graph if s.role == 'device')
+    ordered = [s for s in graph if s.role != 'device'] + [s for s in graph if s.role == 'device']
+
+    def start(spec: Any) -> None:
         if args.composed:
-            for spec in graph:
-                composed.append(spec.load_class()())
-            for n in composed:
-                executor.add_node(n)
+            node = spec.load_class()()
+            composed.append(node)
+            executor.add_node(node)
         else:
-            for spec in graph:
-                procs[spec.name] = subprocess.Popen(
-                    [sys.executable, '-m', spec.module, '--ros-args', '--params-file',
-                     str(params_file)], env=_subprocess_env(),
-                    stdout=open(out / f'{spec.name}.log', 'wb'), stderr=subprocess.STDOUT)
-        device = next(s.name for s in graph if s.role == 'device')
+            procs[spec.name] = _spawn(spec.module, out / f'{spec.name}.log',
+                                      ['--params-file', str(params_file)])
+
+    try:
+        if not args.no_bag:
+            procs['recorder'] = _spawn('edcc_ros.nodes.recorder', out / 'recorder.log', [
+                '-p', f'output_dir:={out}', '-p', 'bag_name:=bag', '-p',
+                f'storage:={args.storage}'])
+        for spec in ordered:
+            if spec.name == device:
+                _wait_for_graph(executor, collector.node, observers, deadline, procs)
+            start(spec)
         last_report = t0
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -152,10 +191,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         for p in procs.values():
             if p.poll() is None:
-                p.send_signal(2)
+                p.send_signal(signal.SIGINT)
         for name, p in procs.items():
             try:
-                p.wait(timeout=5.0)
+                # The recorder may still be writing what it has queued.
+                p.wait(timeout=30.0 if name == 'recorder' else 5.0)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
@@ -172,6 +212,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     metrics['mode'] = args.mode
     metrics['samples_published'] = len(collector.joint_states)
     metrics['timing'] = collector.timing
+    if not args.no_bag:
+        metrics['bag'] = str(out / 'bag')
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     record.save(out / 'record.npz')
@@ -191,6 +233,9 @@ def parser() -> argparse.ArgumentParser:
                     help='all nodes in this one process, on one executor')
     ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
                     help='override a node parameter (repeatable)')
+    ap.add_argument('--no-bag', action='store_true', help='do not record a bag')
+    ap.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'),
+                    help='bag storage format')
     ap.add_argument('--timeout', type=float, default=600.0, help='give up after [s]')
     ap.add_argument('--quiet', action='store_true', help='no progress lines')
     return ap
