@@ -1,0 +1,86 @@
+"""The hardware backend interface of ``device_driver``: what a lab implements for its device.
+
+A backend moves *device-space* values: encoder counts in, a normalized actuator command in
+[-1, 1] out. Everything joint-space (resolution, transmission, torque constant, saturation,
+homing, velocity) is the driver's, so a backend is only I/O. The driver calls, from one
+real-time thread:
+
+1. :meth:`Backend.open` once per connection (handshake; the device starts sampling);
+2. :meth:`Backend.read_sample` once per sample: it blocks until the device's next sample or
+   the timeout. The *device* paces the loop: return samples as they come, one per call;
+3. :meth:`Backend.write_command` after each sample and whenever a fresh command arrives;
+4. :meth:`Backend.close` on shutdown or after a link error (the driver has sent zero first).
+
+Any failure of the link raises :class:`LinkError`; the driver then zeroes its command, reports
+the fault, and retries :meth:`open` periodically. A backend must make the device zero its
+motor by itself when commands stop arriving (a device watchdog of ``watchdog`` seconds).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+
+class LinkError(Exception):
+    """The link to the device failed (port gone, handshake refused, I/O error)."""
+
+
+@dataclass(frozen=True)
+class DeviceSample:
+    """One sample as the device reports it.
+
+    :param seq: sample number, +1 per sample (wrapping is the backend's business: report
+        the number of samples lost in ``skipped``).
+    :param timestamp_us: device clock at sampling [us].
+    :param counts: encoder count.
+    :param applied: actuator command actually held over the interval that ended at this
+        sample, in [-1, 1] (0 if the device disabled or watchdog-zeroed the motor).
+    :param status: ``protocol.STATUS_*`` bits (enabled, watchdog, fault, rx error).
+    :param skipped: samples lost between the previous one and this one.
+    """
+
+    seq: int
+    timestamp_us: int
+    counts: int
+    applied: float
+    status: int
+    skipped: int = 0
+
+
+class Backend(ABC):
+    """One device connection. Constructed with the driver's ``port``, ``baudrate`` and the
+    ``key=value`` pairs of its ``backend_options`` parameter as string keyword arguments."""
+
+    @abstractmethod
+    def open(self, sample_period: float, watchdog: float) -> str:
+        """Connect, handshake, and start sampling every ``sample_period`` [s].
+
+        :param watchdog: the device must zero its motor if no command arrives for this long
+            [s].
+        :returns: a one-line description of the device (for the log and diagnostics).
+        :raises LinkError: if the device is absent or refuses the handshake.
+        """
+
+    @abstractmethod
+    def read_sample(self, timeout: float) -> DeviceSample | None:
+        """The next sample, or None if none came within ``timeout`` [s].
+
+        :raises LinkError: if the link failed.
+        """
+
+    @abstractmethod
+    def write_command(self, enable: bool, command: float) -> None:
+        """Send the actuator command ``command`` in [-1, 1] (already saturated by the driver)
+        with the amplifier ``enable`` flag; the device holds it until the next one.
+
+        :raises LinkError: if the link failed.
+        """
+
+    @abstractmethod
+    def close(self) -> None:
+        """Leave the motor zeroed and release the port. Must not raise."""
+
+    def counters(self) -> dict[str, int]:
+        """Link error counters for diagnostics (monotonic), e.g. ``crc_errors``."""
+        return {}

@@ -1,0 +1,335 @@
+"""The device driver's loop logic without ROS: backend, conversion, velocity, safety.
+
+:class:`DriverCore` is what ``device_driver`` runs: its real-time thread calls
+:meth:`DriverCore.run_once` in a loop (one device sample per call) and publishes what it
+returns; the command subscription calls :meth:`DriverCore.on_command`; the services call
+:meth:`set_enabled`, :meth:`emergency_stop`, :meth:`reset` and :meth:`set_zero`. Tests drive
+it directly with a fake backend.
+
+Every path that cannot vouch for the command sends zero: no fresh command, watchdog, fault,
+disable, link error, an exception in the loop (:meth:`fail`) and shutdown (:meth:`shutdown`).
+The device's own watchdog covers the case where the host cannot send anything at all.
+
+Stamps are integers [ns] from ``clock`` (the wall clock, as ``joint_states`` stamps are in
+real time); link timing uses ``monotonic``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import threading
+import time
+from typing import Callable
+
+from edcc_ros.core.device.backend import Backend, DeviceSample, LinkError
+from edcc_ros.core.device.conversion import JointConversion
+from edcc_ros.core.device.protocol import STATUS_FAULT, STATUS_WATCHDOG
+from edcc_ros.core.device.safety import DROPPED, SafetySupervisor
+from edcc_ros.core.filters import VelocityEstimator
+from edcc_ros.core.validation import non_negative, positive
+
+#: Link states reported in diagnostics.
+DISCONNECTED = 'disconnected'
+CONNECTED = 'connected'
+#: Skipped samples up to this many are bridged by interpolation in the velocity estimate;
+#: beyond, the estimate restarts (reports 0 for one sample) rather than spike.
+MAX_BRIDGED = 10
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Timing and safety settings of the driver (seconds unless stated).
+
+    :param sample_period: device sample period the driver asks for [s].
+    :param command_timeout: command watchdog timeout [s].
+    :param device_watchdog: timeout the device's own watchdog is set to [s].
+    :param link_timeout: no sample for this long is a link error [s].
+    :param reconnect_period: wait between connection attempts [s].
+    :param velocity_cutoff_hz: low-pass cutoff of the velocity estimate [Hz]; 0 is off.
+    :param auto_enable: enable at the first connection (never after a reconnect).
+    """
+
+    sample_period: float = 1e-3
+    command_timeout: float = 0.02
+    device_watchdog: float = 0.05
+    link_timeout: float = 0.1
+    reconnect_period: float = 0.5
+    velocity_cutoff_hz: float = 0.0
+    auto_enable: bool = False
+
+    def __post_init__(self) -> None:
+        positive('sample_period', self.sample_period)
+        positive('command_timeout', self.command_timeout)
+        positive('device_watchdog', self.device_watchdog)
+        positive('link_timeout', self.link_timeout)
+        positive('reconnect_period', self.reconnect_period)
+        non_negative('velocity_cutoff_hz', self.velocity_cutoff_hz)
+
+
+@dataclass
+class Reading:
+    """One sample for ``joint_states`` (reused; copy what you keep).
+
+    :param effort: joint effort the device applied over the interval that just ended.
+    """
+
+    stamp_ns: int = 0
+    counts: int = 0
+    position: float = 0.0
+    velocity: float = 0.0
+    effort: float = 0.0
+
+
+class DriverCore:
+    """Backend + conversion + velocity estimate + safety, thread-safe.
+
+    :param clock: stamp clock [ns] (``time.time_ns`` in the node).
+    :param monotonic: link timing clock [s].
+    """
+
+    def __init__(self, backend: Backend, conversion: JointConversion, config: DriverConfig,
+                 clock: Callable[[], int] = time.time_ns,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
+        self.backend = backend
+        self.conversion = conversion
+        self.config = config
+        self.clock = clock
+        self.monotonic = monotonic
+        self.safety = SafetySupervisor(int(round(config.command_timeout * 1e9)))
+        self.estimator = VelocityEstimator(config.sample_period, config.velocity_cutoff_hz)
+        self.reading = Reading()
+        self.link_state = DISCONNECTED
+        self.link_message = 'not connected yet'
+        self.device_description = ''
+        self.connections = 0
+        self.link_errors = 0
+        self.loop_exceptions = 0
+        self.samples = 0
+        self.missed_samples = 0
+        self.skipped_samples = 0
+        self.saturation_count = 0
+        self.device_watchdog_trips = 0
+        self.device_faults = 0
+        self.commands_sent = 0
+        self._lock = threading.RLock()
+        self._latest_ns = 0
+        self._last_counts = 0
+        self._have_sample = False
+        self._last_sample_time = 0.0
+        self._next_attempt = 0.0
+        self._last_status = 0
+        self._write_error = ''
+
+    # -- connection ------------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self.link_state == CONNECTED
+
+    def connect(self) -> bool:
+        """Try to open the backend if the reconnect period has passed. Returns connected."""
+        if self.connected:
+            return True
+        now = self.monotonic()
+        if now < self._next_attempt:
+            return False
+        self._next_attempt = now + self.config.reconnect_period
+        try:
+            desc = self.backend.open(self.config.sample_period, self.config.device_watchdog)
+        except LinkError as exc:
+            self.link_message = f'connect failed: {exc}'
+            return False
+        with self._lock:
+            self.device_description = desc
+            self.link_state = CONNECTED
+            self.link_message = f'connected: {desc}'
+            self.connections += 1
+            self._have_sample = False
+            self._last_sample_time = self.monotonic()
+            self._last_status = 0
+            self._write_error = ''
+            self.estimator.reset()
+            self.safety.link_lost(self._latest_ns)   # starts disabled, without a command
+            if self.connections == 1 and self.config.auto_enable:
+                self.safety.set_enabled(True, self._latest_ns)
+            self._send_locked(False, 0.0)
+        return self.connected
+
+    def _link_lost(self, reason: str) -> None:
+        with self._lock:
+            if not self.connected:
+                return
+            self.link_errors += 1
+            self.link_state = DISCONNECTED
+            self.link_message = f'link lost: {reason}'
+            self.safety.link_lost(self._latest_ns)
+            try:
+                self.backend.write_command(False, 0.0)   # best effort; the link may be gone
+            except Exception:  # noqa: BLE001 - the device watchdog covers a dead link
+                pass
+            self.backend.close()
+            self._next_attempt = self.monotonic() + self.config.reconnect_period
+
+    # -- the real-time loop ----------------------------------------------------------------
+    def run_once(self) -> Reading | None:
+        """Connect if needed, wait for one sample, send the command due, return the reading.
+
+        Returns None if there was no sample (not connected, timeout, link error).
+        """
+        if self._write_error:
+            self._link_lost(self._write_error)
+        if not self.connected:
+            self.connect()
+            if not self.connected:
+                return None
+        try:
+            sample = self.backend.read_sample(min(self.config.link_timeout,
+                                                  4.0 * self.config.sample_period))
+        except LinkError as exc:
+            self._link_lost(str(exc))
+            return None
+        if sample is None:
+            self.missed_samples += 1
+            if self.monotonic() - self._last_sample_time > self.config.link_timeout:
+                self._link_lost(f'no sample for {self.config.link_timeout:.3g} s')
+            return None
+        return self._process(sample)
+
+    def _process(self, sample: DeviceSample) -> Reading:
+        now_ns = self.clock()
+        self._last_sample_time = self.monotonic()
+        self.samples += 1
+        conv = self.conversion
+        position = conv.position(sample.counts)
+        est = self.estimator
+        if sample.skipped and self._have_sample:
+            self.skipped_samples += sample.skipped
+            if sample.skipped <= MAX_BRIDGED:
+                # Bridge lost samples so the backward difference spans the right time.
+                prev = conv.position(self._last_counts)
+                n = sample.skipped + 1
+                for i in range(1, n):
+                    est.update(prev + (position - prev) * i / n)
+            else:
+                est.reset()
+        velocity = est.update(position)
+        status = sample.status
+        rising = status & ~self._last_status
+        self._last_status = status
+        if rising & STATUS_WATCHDOG:
+            self.device_watchdog_trips += 1
+        r = self.reading
+        with self._lock:
+            if rising & STATUS_FAULT:
+                self.device_faults += 1
+                self.safety.latch('device reports a fault')
+            self._latest_ns = now_ns
+            self._last_counts = sample.counts
+            self._have_sample = True
+            enable, command = self.safety.output(now_ns)
+            self._send_locked(enable, command)
+            r.stamp_ns = now_ns
+            r.counts = sample.counts
+            r.position = position
+            r.velocity = velocity
+            r.effort = conv.effort(sample.applied)
+        return r
+
+    def _send_locked(self, enable: bool, command: float) -> None:
+        if not self.connected:
+            return
+        try:
+            self.backend.write_command(enable, command)
+            self.commands_sent += 1
+        except LinkError as exc:
+            # Handled by the loop thread, which owns the backend's lifetime.
+            self._write_error = str(exc) or 'write failed'
+
+    def on_command(self, stamp_ns: int, effort: float) -> str:
+        """A command answering sample ``stamp_ns`` (joint effort [N·m or N]): saturate,
+        check, and send at once (the loop re-sends it each sample while it is fresh)."""
+        command, saturated = self.conversion.command(effort)
+        with self._lock:
+            verdict = self.safety.accept(stamp_ns, command, self._latest_ns)
+            if verdict == DROPPED:
+                return verdict
+            if saturated:
+                self.saturation_count += 1
+            enable, out = self.safety.output(self._latest_ns)
+            self._send_locked(enable, out)
+        return verdict
+
+    def fail(self, exc: BaseException) -> None:
+        """An exception escaped the loop: latch a fault, zero the motor, drop the link."""
+        self.loop_exceptions += 1
+        with self._lock:
+            self.safety.latch(f'loop exception: {type(exc).__name__}: {exc}')
+        self._link_lost(f'loop exception: {type(exc).__name__}')
+
+    def shutdown(self) -> None:
+        """Zero the motor, disable, release the port. Safe to call more than once."""
+        with self._lock:
+            self.safety.link_lost(self._latest_ns)
+            if self.connected:
+                try:
+                    self.backend.write_command(False, 0.0)
+                except LinkError:
+                    pass
+                self.link_state = DISCONNECTED
+                self.link_message = 'shut down'
+            self.backend.close()
+
+    # -- services --------------------------------------------------------------------------
+    def set_enabled(self, enable: bool) -> tuple[bool, str]:
+        with self._lock:
+            if enable and not self.connected:
+                return False, f'not connected ({self.link_message})'
+            ok, msg = self.safety.set_enabled(enable, self._latest_ns)
+            if not enable:
+                self._send_locked(False, 0.0)
+            return ok, msg
+
+    def emergency_stop(self) -> tuple[bool, str]:
+        with self._lock:
+            self.safety.emergency_stop(self._latest_ns)
+            self._send_locked(False, 0.0)
+        return True, 'emergency stop latched: zero torque, disabled; reset, then enable'
+
+    def reset(self) -> tuple[bool, str]:
+        with self._lock:
+            return True, self.safety.reset(self._latest_ns)
+
+    def set_zero(self) -> tuple[bool, str]:
+        """Homing: the current encoder count becomes position 0. Only while disabled, so the
+        environment cannot see the position jump under torque."""
+        with self._lock:
+            if self.safety.enabled:
+                return False, 'disable first: homing moves the position under the controller'
+            if not self._have_sample:
+                return False, 'no sample from the device yet'
+            self.conversion = self.conversion.with_zero(self._last_counts)
+            self.estimator.reset()
+            return True, f'zero set at encoder count {self._last_counts}'
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def status(self) -> dict[str, int | float | str]:
+        """Everything diagnostics report, as a flat dict."""
+        with self._lock:
+            s = self.safety
+            out: dict[str, int | float | str] = {
+                'link_state': self.link_state, 'link_message': self.link_message,
+                'device': self.device_description, 'enabled': int(s.enabled),
+                'fault': s.fault, 'active': int(s.active),
+                'connections': self.connections, 'link_errors': self.link_errors,
+                'samples': self.samples, 'missed_samples': self.missed_samples,
+                'skipped_samples': self.skipped_samples,
+                'late_commands': s.late_commands, 'dropped_commands': s.dropped_commands,
+                'watchdog_trips': s.watchdog_trips, 'emergency_stops': s.emergency_stops,
+                'device_watchdog_trips': self.device_watchdog_trips,
+                'device_faults': self.device_faults,
+                'saturation_count': self.saturation_count,
+                'loop_exceptions': self.loop_exceptions,
+                'commands_sent': self.commands_sent,
+                'zero_offset_counts': self.conversion.zero_offset_counts,
+            }
+            out.update(self.backend.counters())
+            return out

@@ -1,0 +1,260 @@
+"""The edcc serial protocol, version 1: frames, CRC, payload codecs (docs/serial-protocol.md).
+
+A frame is ``A5 5A TYPE LEN PAYLOAD[LEN] CRC_LO CRC_HI``. The CRC is CRC-16/CCITT-FALSE over
+``TYPE LEN PAYLOAD``; every multi-byte field is little-endian (as on the common MCUs, so
+firmware can copy a packed struct). :class:`FrameDecoder` is incremental: feed it whatever
+bytes arrived, take out complete frames; on any inconsistency it drops one byte and scans for
+the next sync pair, so a corrupted or truncated frame costs at most that frame.
+
+Both sides use this module: the driver (host side) and the emulator (device side).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import struct
+from typing import Mapping
+
+PROTOCOL_VERSION = 1
+SYNC = b'\xa5\x5a'
+#: Largest payload any frame type of version 1 has, with room for additive growth.
+MAX_PAYLOAD = 48
+#: Bytes a frame adds around its payload: sync (2), type, length, CRC (2).
+OVERHEAD = 6
+
+# Frame types. Host -> device have the high bit clear, device -> host set.
+HELLO = 0x01
+COMMAND = 0x02
+GOODBYE = 0x03
+HELLO_ACK = 0x81
+SAMPLE = 0x82
+
+# COMMAND flags.
+FLAG_ENABLE = 0x01
+
+# SAMPLE status bits.
+STATUS_ENABLED = 0x01      # the amplifier is enabled and the command is being applied
+STATUS_WATCHDOG = 0x02     # the device watchdog has zeroed the motor (no command in time)
+STATUS_FAULT = 0x04        # a device-side fault (amplifier, over-current, limit switch)
+STATUS_RX_ERROR = 0x08     # the device rejected a frame since the previous sample
+
+#: Full scale of the i16 actuator command: +-32767 is +-100 % of the amplifier range.
+COMMAND_FULL_SCALE = 32767
+
+_HELLO = struct.Struct('<BHH')          # version, sample_period_us, watchdog_ms
+_COMMAND = struct.Struct('<HBh')        # seq, flags, command
+_SAMPLE = struct.Struct('<HIihBH')      # seq, t_us, counts, applied, status, last_cmd_seq
+
+#: Payload length of every frame type of version 1.
+PAYLOAD_LENGTHS: dict[int, int] = {
+    HELLO: _HELLO.size, COMMAND: _COMMAND.size, GOODBYE: 0,
+    HELLO_ACK: _HELLO.size, SAMPLE: _SAMPLE.size,
+}
+#: Frame types each side accepts.
+HOST_RECEIVES: dict[int, int] = {t: PAYLOAD_LENGTHS[t] for t in (HELLO_ACK, SAMPLE)}
+DEVICE_RECEIVES: dict[int, int] = {t: PAYLOAD_LENGTHS[t] for t in (HELLO, COMMAND, GOODBYE)}
+
+
+def _crc_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+        table.append(crc & 0xFFFF)
+    return tuple(table)
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc16_ccitt_false(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final XOR.
+
+    The check value (CRC of ``b'123456789'``) is 0x29B1.
+    """
+    table = _CRC_TABLE
+    for b in data:
+        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ b]
+    return crc
+
+
+def encode_frame(frame_type: int, payload: bytes = b'') -> bytes:
+    """One complete frame around ``payload``."""
+    if not 0 <= frame_type <= 0xFF:
+        raise ValueError(f'frame type must be a byte, got {frame_type!r}')
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f'payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}')
+    body = bytes((frame_type, len(payload))) + payload
+    return SYNC + body + crc16_ccitt_false(body).to_bytes(2, 'little')
+
+
+@dataclass(frozen=True)
+class Hello:
+    """HELLO (host -> device) and HELLO_ACK (device -> host, the values in effect)."""
+
+    version: int
+    sample_period_us: int
+    watchdog_ms: int
+
+
+@dataclass(frozen=True)
+class Command:
+    """COMMAND: the actuator command for the coming samples, in i16 full-scale units."""
+
+    seq: int
+    enable: bool
+    command: int
+
+
+@dataclass(frozen=True)
+class Sample:
+    """SAMPLE: one encoder reading and what the device applied over the interval before it.
+
+    :param seq: sample sequence number, +1 per sample, wraps at 2^16.
+    :param timestamp_us: device clock at sampling [us], wraps at 2^32.
+    :param counts: encoder count (signed, x1/x2/x4 decoded as configured in the device).
+    :param applied: actuator command held over the interval that ended at this sample [i16].
+    :param status: ``STATUS_*`` bits.
+    :param last_command_seq: ``seq`` of the last COMMAND the device accepted.
+    """
+
+    seq: int
+    timestamp_us: int
+    counts: int
+    applied: int
+    status: int
+    last_command_seq: int
+
+
+def encode_hello(hello: Hello, ack: bool = False) -> bytes:
+    return encode_frame(HELLO_ACK if ack else HELLO, _HELLO.pack(
+        hello.version, hello.sample_period_us, hello.watchdog_ms))
+
+
+def decode_hello(payload: bytes) -> Hello:
+    return Hello(*_HELLO.unpack(payload))
+
+
+def clamp_command(command: int) -> int:
+    """Clip an i16 command to +-COMMAND_FULL_SCALE (-32768 is not a valid command)."""
+    return max(-COMMAND_FULL_SCALE, min(COMMAND_FULL_SCALE, int(command)))
+
+
+def encode_command(seq: int, enable: bool, command: int) -> bytes:
+    """A COMMAND frame; ``command`` is clipped to full scale, so no frame can exceed it."""
+    return encode_frame(COMMAND, _COMMAND.pack(
+        seq & 0xFFFF, FLAG_ENABLE if enable else 0, clamp_command(command)))
+
+
+def decode_command(payload: bytes) -> Command:
+    seq, flags, command = _COMMAND.unpack(payload)
+    return Command(seq, bool(flags & FLAG_ENABLE), command)
+
+
+def encode_sample(sample: Sample) -> bytes:
+    return encode_frame(SAMPLE, _SAMPLE.pack(
+        sample.seq & 0xFFFF, sample.timestamp_us & 0xFFFFFFFF, sample.counts,
+        clamp_command(sample.applied), sample.status & 0xFF, sample.last_command_seq & 0xFFFF))
+
+
+def decode_sample(payload: bytes) -> Sample:
+    return Sample(*_SAMPLE.unpack(payload))
+
+
+class FrameDecoder:
+    """Incremental frame parser with resynchronisation and error counters.
+
+    :param accepted: frame type -> payload length this side accepts; a frame of another type
+        or length is a framing error (a valid CRC on it cannot make it valid).
+
+    Counters (monotonic): ``frames`` decoded, ``crc_errors``, ``frame_errors`` (unknown type
+    or wrong length), ``discarded_bytes`` (bytes skipped while resynchronising).
+    """
+
+    def __init__(self, accepted: Mapping[int, int]) -> None:
+        self._accepted = dict(accepted)
+        self._buf = bytearray()
+        self.frames = 0
+        self.crc_errors = 0
+        self.frame_errors = 0
+        self.discarded_bytes = 0
+
+    def reset(self) -> None:
+        """Drop buffered bytes (after a reconnect); counters are kept."""
+        self._buf.clear()
+
+    @property
+    def buffered(self) -> int:
+        return len(self._buf)
+
+    def feed(self, data: bytes | bytearray | memoryview) -> None:
+        self._buf += data
+
+    def _discard(self, n: int) -> None:
+        del self._buf[:n]
+        self.discarded_bytes += n
+
+    def next_frame(self) -> tuple[int, bytes] | None:
+        """The next complete valid frame as (type, payload), or None until more bytes come."""
+        buf = self._buf
+        while True:
+            start = buf.find(SYNC)
+            if start < 0:
+                # Keep a trailing 0xA5: it may be the first half of the next sync pair.
+                keep = 1 if buf and buf[-1] == SYNC[0] else 0
+                if len(buf) > keep:
+                    self._discard(len(buf) - keep)
+                return None
+            if start:
+                self._discard(start)
+            if len(buf) < 4:
+                return None
+            frame_type, length = buf[2], buf[3]
+            if self._accepted.get(frame_type) != length:
+                # Checked before waiting for the body, so a corrupted length cannot stall
+                # the stream while it waits for bytes that belong to the next frames.
+                self.frame_errors += 1
+                self._discard(1)
+                continue
+            end = 4 + length + 2
+            if len(buf) < end:
+                return None
+            crc = buf[end - 2] | (buf[end - 1] << 8)
+            if crc16_ccitt_false(memoryview(buf)[2:end - 2]) != crc:
+                self.crc_errors += 1
+                self._discard(1)
+                continue
+            payload = bytes(buf[4:end - 2])
+            del buf[:end]
+            self.frames += 1
+            return frame_type, payload
+
+
+class SequenceTracker:
+    """Counts repeated and skipped sample sequence numbers (16-bit, wrapping).
+
+    ``accept(seq)`` returns the number of samples missed before this one (0 normally), or -1
+    if this sample is a repeat or older than the last one accepted, which must be dropped.
+    """
+
+    def __init__(self) -> None:
+        self._last = -1
+        self.repeated = 0
+        self.skipped = 0
+
+    def reset(self) -> None:
+        """Start over (after a handshake the device numbers from 0); counters are kept."""
+        self._last = -1
+
+    def accept(self, seq: int) -> int:
+        if self._last < 0:
+            self._last = seq
+            return 0
+        delta = (seq - self._last) & 0xFFFF
+        if delta == 0 or delta >= 0x8000:
+            self.repeated += 1
+            return -1
+        self._last = seq
+        self.skipped += delta - 1
+        return delta - 1

@@ -1,0 +1,128 @@
+"""The driver's safety state machine: what command may leave, decided without any I/O.
+
+Torque is zero unless *all* of these hold: the driver is enabled (``~/enable``), no fault is
+latched, and a fresh command has arrived since the last enable or reset. Faults latch and only
+``~/reset`` clears them:
+
+* command watchdog: once a command has arrived, if the newest command answers a sample more
+  than ``command_timeout`` older than the current sample, the output goes to zero and the
+  fault ``command watchdog`` latches (the controller died, hung or fell behind);
+* emergency stop: latches and also disables, so after the reset an explicit enable is needed;
+* any fault the driver latches (device fault, an exception in the loop).
+
+Losing the link disables (an explicit enable is needed after the reconnect) without latching.
+
+Commands are matched to samples by stamp (docs/interfaces.md): a command answers the sample
+whose stamp it carries. One answering an older sample than the newest is *late* (applied,
+counted); one older than the last applied, for a sample not published yet, or from before the
+last enable or reset, is *dropped* (counted). Stamps are integers [ns] of one clock.
+"""
+
+from __future__ import annotations
+
+import math
+
+ACCEPTED = 'ok'
+LATE = 'late'
+DROPPED = 'dropped'
+
+
+class SafetySupervisor:
+    """Decides, from commands, services and time, the (enable, command) pair to send.
+
+    :param command_timeout_ns: command watchdog timeout [ns]; > 0.
+    """
+
+    def __init__(self, command_timeout_ns: int) -> None:
+        if command_timeout_ns <= 0:
+            raise ValueError(f'command_timeout must be > 0, got {command_timeout_ns!r} ns')
+        self.command_timeout_ns = int(command_timeout_ns)
+        self.enabled = False
+        self.fault = ''
+        self.watchdog_trips = 0
+        self.late_commands = 0
+        self.dropped_commands = 0
+        self.emergency_stops = 0
+        self._armed = False            # a fresh command arrived since the last enable/reset
+        self._stamp_ns = -1            # stamp of the command held
+        self._command = 0.0            # the command held, actuator units in [-1, 1]
+        self._min_stamp_ns = 0         # commands must answer a sample at or after this
+
+    # -- commands --------------------------------------------------------------------------
+    def accept(self, stamp_ns: int, command: float, latest_sample_ns: int) -> str:
+        """Offer a command (actuator units, already saturated) answering sample ``stamp_ns``.
+
+        :param latest_sample_ns: stamp of the newest sample published.
+        :returns: :data:`ACCEPTED`, :data:`LATE` (accepted) or :data:`DROPPED`.
+        """
+        if (not math.isfinite(command) or abs(command) > 1.0 or stamp_ns > latest_sample_ns
+                or stamp_ns <= self._stamp_ns or stamp_ns < self._min_stamp_ns):
+            self.dropped_commands += 1
+            return DROPPED
+        self._stamp_ns = stamp_ns
+        self._command = command
+        self._armed = True
+        if stamp_ns < latest_sample_ns:
+            self.late_commands += 1
+            return LATE
+        return ACCEPTED
+
+    def output(self, now_ns: int) -> tuple[bool, float]:
+        """(amplifier enable, command in [-1, 1]) to send at the sample stamped ``now_ns``."""
+        if not self.enabled or self.fault:
+            return False, 0.0
+        if not self._armed:
+            return True, 0.0
+        if now_ns - self._stamp_ns > self.command_timeout_ns:
+            self.watchdog_trips += 1
+            self.latch('command watchdog: no fresh command within '
+                       f'{self.command_timeout_ns * 1e-9:.3g} s')
+            return False, 0.0
+        return True, self._command
+
+    @property
+    def active(self) -> bool:
+        """Whether a nonzero command may currently leave."""
+        return self.enabled and not self.fault and self._armed
+
+    # -- state changes ---------------------------------------------------------------------
+    def _forget_command(self, latest_sample_ns: int) -> None:
+        self._armed = False
+        self._command = 0.0
+        self._min_stamp_ns = latest_sample_ns + 1
+
+    def latch(self, reason: str) -> None:
+        """Latch a fault: zero torque until :meth:`reset`. The first reason is kept."""
+        if not self.fault:
+            self.fault = reason or 'fault'
+        self._command = 0.0
+
+    def set_enabled(self, enable: bool, latest_sample_ns: int) -> tuple[bool, str]:
+        """``~/enable``: refused while a fault is latched. Returns (success, message)."""
+        if enable and self.fault:
+            return False, f'fault latched ({self.fault}); call reset first'
+        if enable and not self.enabled:
+            self._forget_command(latest_sample_ns)
+        self.enabled = enable
+        if not enable:
+            self._forget_command(latest_sample_ns)
+        return True, 'enabled' if enable else 'disabled'
+
+    def emergency_stop(self, latest_sample_ns: int) -> None:
+        """``~/emergency_stop``: disable and latch, so both reset and enable are needed."""
+        self.emergency_stops += 1
+        self.latch('emergency stop')
+        self.enabled = False
+        self._forget_command(latest_sample_ns)
+
+    def reset(self, latest_sample_ns: int) -> str:
+        """``~/reset``: clear the fault; output stays zero until a fresh command arrives."""
+        previous = self.fault
+        self.fault = ''
+        self._forget_command(latest_sample_ns)
+        return f'cleared: {previous}' if previous else 'no fault latched'
+
+    def link_lost(self, latest_sample_ns: int) -> None:
+        """The link failed: disable (not latched; the reconnect waits for an enable)."""
+        self.enabled = False
+        self._forget_command(latest_sample_ns)
