@@ -22,7 +22,7 @@ READ_SLICE = 0.005
 
 
 def _open_pyserial(port: str, baudrate: int) -> Any:
-    import serial  # imported here so that the pure parts never need pyserial
+    import serial  # type: ignore[import-untyped]  # here: the pure parts never need pyserial
     return serial.Serial(port, baudrate, timeout=READ_SLICE, write_timeout=0.05)
 
 

@@ -119,3 +119,19 @@ class JointConversion:
         return JointConversion(self.pulses_per_rev, self.decoding, self.transmission_ratio,
                                self.direction, int(counts), self.torque_constant,
                                self.amplifier_scale, self.max_effort)
+
+
+def conversion_for(resolution: float, max_effort: float, pulses_per_rev: int = 1024,
+                   decoding: int = 4, torque_constant: float = 0.05) -> JointConversion:
+    """A device whose encoder resolution and effort limit are those of a scenario.
+
+    The transmission ratio is chosen so that ``pulses_per_rev`` x ``decoding`` gives
+    ``resolution`` (the pendulum's 1024 ppr x4 behind 10:1 gives exactly 10), and the
+    amplifier so that full scale is 1.25 x ``max_effort`` (headroom above the saturation).
+    """
+    positive('resolution', resolution)
+    positive('max_effort', max_effort)
+    ratio = 2.0 * math.pi / (pulses_per_rev * decoding * resolution)
+    amplifier = 1.25 * max_effort / (torque_constant * ratio)
+    return JointConversion(pulses_per_rev, decoding, ratio, 1, 0, torque_constant, amplifier,
+                           max_effort)

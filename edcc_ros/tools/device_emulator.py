@@ -1,0 +1,303 @@
+"""A 1-DOF haptic device behind a pseudo-terminal, speaking the device side of the protocol.
+
+It runs one of the core's plant models (default: the Section IV pendulum, 1024 ppr x4 encoder
+behind 10:1) in real time, so ``device_driver`` with ``port`` set to the emulator's port
+cannot tell it from a microcontroller on USB serial. It implements the whole device side of
+docs/serial-protocol.md: handshake, sampling at the period agreed, command hold, and its own
+watchdog (no command for ``watchdog_ms`` zeroes the motor).
+
+Usage::
+
+    device_emulator [--scenario pendulum] [--link /tmp/edcc_device] [--log commands.csv]
+
+It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM.
+The port is a symlink (``--link``) to the current pty, so it can "come back" under the same
+name after :meth:`DeviceEmulator.close_port` (tests unplug the device that way).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import errno
+import os
+import select
+import signal
+import sys
+import threading
+import time
+import tty
+from typing import Sequence, TextIO
+
+from edcc_ros.core.device.conversion import conversion_for, JointConversion
+from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_command,
+                                           decode_hello, DEVICE_RECEIVES, encode_hello,
+                                           encode_sample, FrameDecoder, GOODBYE, HELLO, Hello,
+                                           PROTOCOL_VERSION, Sample, STATUS_ENABLED,
+                                           STATUS_RX_ERROR, STATUS_WATCHDOG)
+from edcc_ros.core.plants import Plant
+from edcc_ros.core.scenarios import get_scenario, SCENARIOS
+
+
+@dataclass(frozen=True)
+class CommandRecord:
+    """A COMMAND the emulator received.
+
+    :param tick: samples the device had sent when it arrived (it applies from the next one).
+    :param time: emulator monotonic clock at arrival [s].
+    """
+
+    tick: int
+    time: float
+    seq: int
+    enable: bool
+    command: int
+
+
+class DeviceEmulator:
+    """The device side of the protocol around a plant, on a pty, in its own thread.
+
+    :param plant: the plant; its ``dt`` is the only sample period this device accepts.
+    :param conversion: its encoder and amplifier (counts from position, effort from command).
+    :param link: path of a symlink to the pty (stable across :meth:`close_port` and
+        :meth:`open_port`); None to use the pty's own name.
+    :param default_watchdog_ms: device watchdog if the host asks for 0 [ms].
+    :param version: protocol version it speaks (tests set a wrong one).
+    """
+
+    MAX_WATCHDOG_MS = 1000
+
+    def __init__(self, plant: Plant, conversion: JointConversion, link: str | None = None,
+                 default_watchdog_ms: int = 50, version: int = PROTOCOL_VERSION) -> None:
+        self.plant = plant
+        self.conversion = conversion
+        self.link = link
+        self.default_watchdog_ms = default_watchdog_ms
+        self.version = version
+        self.period_us = int(round(getattr(plant, 'dt') * 1e6))
+        self.records: list[CommandRecord] = []
+        self.watchdog_trips = 0
+        self.handshakes = 0
+        self.tick = 0
+        self._lock = threading.Lock()
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.port = ''
+        self._decoder = FrameDecoder(DEVICE_RECEIVES)
+        self._streaming = False
+        self._watchdog_s = default_watchdog_ms * 1e-3
+        self._enable = False
+        self._command = 0
+        self._last_cmd_seq = 0
+        self._last_cmd_time = 0.0
+        self._applied = 0
+        self._tripped = False
+        self._seq = 0
+        self._rx_errors_seen = 0
+        self._t0 = time.monotonic()
+        self._next_tick = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- the port --------------------------------------------------------------------------
+    def open_port(self) -> str:
+        """Create a new pty (raw), point ``link`` at it, and return the port path."""
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        name = os.ttyname(slave)
+        if self.link:
+            tmp = f'{self.link}.{os.getpid()}.tmp'
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(name, tmp)
+            os.replace(tmp, self.link)     # atomic: the driver never sees a half-made link
+        with self._lock:
+            self._master, self._slave = master, slave
+            self._decoder.reset()
+            self._streaming = False
+        self.port = self.link or name
+        return self.port
+
+    def close_port(self) -> None:
+        """Unplug: close the pty (the driver's reads fail) and remove the link."""
+        with self._lock:
+            master, slave = self._master, self._slave
+            self._master = self._slave = None
+            self._stop_streaming()
+        if self.link and os.path.lexists(self.link):
+            os.unlink(self.link)
+        for fd in (master, slave):
+            if fd is not None:
+                os.close(fd)
+
+    # -- running ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name='device_emulator', daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.close_port()
+
+    def commands(self) -> list[CommandRecord]:
+        with self._lock:
+            return list(self.records)
+
+    def run(self) -> None:
+        """The device's main loop, until :meth:`stop`: deadline ticks while streaming."""
+        period = self.period_us * 1e-6
+        while not self._stop.is_set():
+            if not self._streaming:
+                self._poll(0.01)
+                continue
+            now = time.monotonic()
+            if now < self._next_tick:
+                self._poll(self._next_tick - now)
+                continue
+            self._tick(now)
+            self._next_tick += period
+            if now - self._next_tick > 5 * period:
+                self._next_tick = now + period     # overrun: no catch-up burst
+
+    def _poll(self, timeout: float) -> None:
+        master = self._master
+        if master is None:
+            time.sleep(timeout)
+            return
+        try:
+            ready, _, _ = select.select([master], [], [], timeout)
+            if not ready:
+                return
+            data = os.read(master, 4096)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EIO, errno.EBADF):
+                time.sleep(timeout)
+                return
+            raise
+        self._decoder.feed(data)
+        now = time.monotonic()
+        while (frame := self._decoder.next_frame()) is not None:
+            self._handle(frame[0], frame[1], now)
+
+    def _write(self, data: bytes) -> None:
+        master = self._master
+        if master is None:
+            return
+        try:
+            os.write(master, data)
+        except OSError:
+            pass   # nobody reading, buffer full or unplugged: a UART drops bytes too
+
+    def _stop_streaming(self) -> None:
+        self._streaming = False
+        self._enable = False
+        self._command = 0
+
+    def _handle(self, frame_type: int, payload: bytes, now: float) -> None:
+        if frame_type == HELLO:
+            hello = decode_hello(payload)
+            wd = hello.watchdog_ms or self.default_watchdog_ms
+            wd = min(wd, self.MAX_WATCHDOG_MS)
+            ok = hello.version == self.version and hello.sample_period_us == self.period_us
+            self._write(encode_hello(Hello(self.version, self.period_us, wd), ack=True))
+            if not ok:
+                self._stop_streaming()
+                return
+            self.handshakes += 1
+            self._watchdog_s = wd * 1e-3
+            self._stop_streaming()
+            self._streaming = True
+            self._seq = 0
+            self._last_cmd_time = now
+            self._tripped = False
+            self._next_tick = now + self.period_us * 1e-6
+        elif frame_type == COMMAND:
+            cmd = decode_command(payload)
+            with self._lock:
+                self.records.append(CommandRecord(self.tick, now, cmd.seq, cmd.enable,
+                                                  cmd.command))
+            self._enable = cmd.enable
+            self._command = cmd.command if cmd.enable else 0
+            self._last_cmd_seq = cmd.seq
+            self._last_cmd_time = now
+            self._tripped = False
+        elif frame_type == GOODBYE:
+            self._stop_streaming()
+
+    def _tick(self, now: float) -> None:
+        """Sample k: report the encoder and what was applied over [k-1, k]; then hold the
+        newest command (or zero, if disabled or the watchdog tripped) over [k, k+1]."""
+        if not self._tripped and now - self._last_cmd_time > self._watchdog_s:
+            self._tripped = True
+            self.watchdog_trips += 1
+        errors = self._decoder.crc_errors + self._decoder.frame_errors
+        status = STATUS_ENABLED if self._enable and not self._tripped else 0
+        if self._tripped:
+            status |= STATUS_WATCHDOG
+        if errors != self._rx_errors_seen:
+            self._rx_errors_seen = errors
+            status |= STATUS_RX_ERROR
+        counts = self.conversion.counts(self.plant.position)
+        self._write(encode_sample(Sample(
+            self._seq, int((now - self._t0) * 1e6), counts, self._applied, status,
+            self._last_cmd_seq)))
+        hold = self._command if (self._enable and not self._tripped) else 0
+        self.plant.step(self.conversion.effort(hold / COMMAND_FULL_SCALE))
+        self._applied = hold
+        self._seq = (self._seq + 1) & 0xFFFF
+        self.tick += 1
+
+
+def write_log(records: Sequence[CommandRecord], out: TextIO) -> None:
+    out.write('tick,time,seq,enable,command\n')
+    for r in records:
+        out.write(f'{r.tick},{r.time:.6f},{r.seq},{int(r.enable)},{r.command}\n')
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='device_emulator', description=__doc__.splitlines()[0])
+    ap.add_argument('--scenario', default='pendulum', choices=tuple(SCENARIOS),
+                    help='scenario whose plant, encoder resolution and effort limit to emulate')
+    ap.add_argument('--link', default='', help='symlink to create for the pty (stable name)')
+    ap.add_argument('--watchdog-ms', type=int, default=50,
+                    help='device watchdog if the host asks for 0 [ms]')
+    ap.add_argument('--log', default='', help='write the commands received here (CSV)')
+    args = ap.parse_args(argv)
+    sc = get_scenario(args.scenario)
+    resolution = sc.resolution if sc.resolution > 0 else 1e-6
+    max_effort = sc.max_effort if sc.max_effort != float('inf') else 10.0
+    conv = conversion_for(resolution, max_effort)
+    emu = DeviceEmulator(sc.make_plant(), conv, args.link or None, args.watchdog_ms)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    port = emu.open_port()
+    print(f'port: {port}', flush=True)
+    print('driver parameters: ' + ' '.join(
+        f'{k}:={v}' for k, v in (
+            ('port', port), ('rate_hz', 1.0 / sc.dt),
+            ('pulses_per_rev', conv.pulses_per_rev), ('decoding', conv.decoding),
+            ('transmission_ratio', repr(conv.transmission_ratio)),
+            ('torque_constant', conv.torque_constant),
+            ('amplifier_scale', repr(conv.amplifier_scale)), ('max_effort', conv.max_effort))),
+        flush=True)
+    emu.start()
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        emu.stop()
+        if args.log:
+            with open(args.log, 'w', encoding='utf-8') as f:
+                write_log(emu.commands(), f)
+        print(f'received {len(emu.records)} commands, {emu.handshakes} handshakes, '
+              f'{emu.watchdog_trips} watchdog trips', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
