@@ -60,6 +60,7 @@ def position_energy(ax: Any, curves: Sequence[Curve]) -> None:
 
 def stiffness_profile(ax: Any, curves: Sequence[Curve]) -> None:
     """Discrete control force over continuous penetration (paper Figs. 4 and 9)."""
+    values: list[np.ndarray] = []
     for c in curves:
         pos, force = ((c.fine_position, c.fine_force) if c.fine_position.size
                       else (c.position, c.force))
@@ -68,8 +69,14 @@ def stiffness_profile(ax: Any, curves: Sequence[Curve]) -> None:
         mask = pen > 0.02 * max(float(np.max(pen)), 1e-12)
         ax.plot(pos[mask], force[mask] / pen[mask], marker='.', ms=1, ls='none',
                 color=_style(c)['color'], label=c.label)
+        values.append(force[mask] / pen[mask])
     pu, _, su = _units(curves[0].unit)
     ax.set(xlabel=f'position [{pu}]', ylabel=f'stiffness f/p [{su}]', title='stiffness profile')
+    if values and any(v.size for v in values):
+        # Spikes where a capped f_d meets a tiny penetration would flatten every other curve.
+        lo, hi = np.percentile(np.concatenate(values), [1.0, 99.0])
+        span = max(hi - lo, 1e-9)
+        ax.set_ylim(lo - 0.2 * span, hi + 0.2 * span)
 
 
 def position_time(ax: Any, curves: Sequence[Curve]) -> None:
@@ -122,3 +129,26 @@ def figure(path: Path, curves: Sequence[Curve], panels: Sequence[str], title: st
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def curve_from_record(label: str, record: Any, surface: float, unit: str = 'm',
+                      color: str | None = None) -> Curve:
+    """A :class:`Curve` from a :class:`edcc_ros.core.records.RunRecord` (graph or bag)."""
+    return Curve(label=label, time=record.time, position=record.position,
+                 force=record.applied_force, energy=record.state['energy'],
+                 passivation_force=record.state['passivation_force'], surface=surface,
+                 unit=unit, color=color)
+
+
+def comparison_figures(out: Path, curves: Sequence[Curve], title: str) -> list[Path]:
+    """The paper's figure types for a set of runs: spatial plots and time plots."""
+    surface = curves[0].surface
+    deepest = max(float(np.max(c.position)) for c in curves)
+    depth = max(deepest - surface, 1e-9)
+    return [
+        figure(out / 'comparison_spatial.png', curves,
+               ('position_force', 'position_energy', 'stiffness'), title,
+               (surface - 0.3 * depth, deepest + 0.05 * depth)),
+        figure(out / 'comparison_time.png', curves, ('position_time', 'passivation_time'),
+               title),
+    ]
