@@ -158,10 +158,11 @@ def test_saturation_and_the_published_effort_is_the_applied_one():
     rig = Rig()
     rig.sample(answer=100.0)                              # limit 2 N·m
     assert rig.last == (True, pytest.approx(2.0 / 2.5))
-    rig.sample(answer=math.inf)           # the device applies a command from its next tick
-    assert rig.sample().effort == pytest.approx(2.0)
-    assert rig.sample().effort == 0.0                    # inf became zero, counted
-    assert rig.core.status()['saturation_count'] == 2
+    rig.sample(answer=-7.0)               # the device applies a command from its next tick
+    assert rig.sample(answer=math.inf).effort == pytest.approx(2.0)
+    assert rig.sample().effort == pytest.approx(-2.0)    # inf was dropped, not applied
+    st = rig.core.status()
+    assert st['saturation_count'] == 2 and st['dropped_commands'] == 1
 
 
 def test_link_loss_disables_and_reconnect_stays_disabled_until_enabled():

@@ -17,6 +17,7 @@ real time); link timing uses ``monotonic``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 import threading
 import time
 from typing import Callable
@@ -50,8 +51,8 @@ class DriverConfig:
     """
 
     sample_period: float = 1e-3
-    command_timeout: float = 0.02
-    device_watchdog: float = 0.05
+    command_timeout: float = 0.05
+    device_watchdog: float = 0.1
     link_timeout: float = 0.1
     reconnect_period: float = 0.5
     velocity_cutoff_hz: float = 0.0
@@ -247,6 +248,10 @@ class DriverCore:
     def on_command(self, stamp_ns: int, effort: float) -> str:
         """A command answering sample ``stamp_ns`` (joint effort [N·m or N]): saturate,
         check, and send at once (the loop re-sends it each sample while it is fresh)."""
+        if not math.isfinite(effort):
+            with self._lock:
+                self.safety.dropped_commands += 1
+            return DROPPED
         command, saturated = self.conversion.command(effort)
         with self._lock:
             verdict = self.safety.accept(stamp_ns, command, self._latest_ns)

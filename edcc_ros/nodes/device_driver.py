@@ -1,0 +1,284 @@
+"""``device_driver``: a real 1-DOF device behind the topics of ``sim_device``.
+
+Publishes ``joint_states`` (encoder position, velocity estimate, effort the device applied over
+the last interval) and applies ``effort_command``, real-time QoS (docs/interfaces.md), so the
+rest of the graph cannot tell it from ``sim_device``. The device paces the loop: a dedicated
+thread waits for each device sample, publishes it, and sends the command due; a fresh command
+is also forwarded the moment it arrives. See docs/device-driver.md.
+
+Safety, all on by default (:mod:`edcc_ros.core.device.safety`): the driver starts disabled
+(``auto_enable`` to change that at the first connection only); ``~/enable`` (SetBool),
+``~/emergency_stop`` and ``~/reset`` (Trigger); a command watchdog that latches; zero torque on
+shutdown, on any exception in the loop and on a link error; after a reconnect it stays
+disabled until enabled. ``~/set_zero`` (Trigger) homes the encoder while disabled.
+``~/diagnostics`` (DiagnosticArray, 1 Hz): link state, frame and CRC errors, late commands,
+watchdog trips, saturation count and more.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+import math
+import threading
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from edcc_ros.core.device.conversion import DECODINGS, JointConversion
+from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
+from edcc_ros.drivers import backend_class, make_backend, parse_options
+from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, GraphNode, ParameterHelper,
+                                   REALTIME_QOS, run, set_stamp, stamp_ns)
+
+#: Parameters that may change while running (all others are read-only).
+_MUTABLE = ('max_effort', 'command_timeout')
+
+
+class DeviceDriver(GraphNode):
+    """The driver of a real device (one class, one executable)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('device_driver', **kwargs)
+        self._params = ParameterHelper(self, self._validate, self._apply)
+        self._declare()
+        self._params.start()
+        v = self._params.values
+        self.joint_name: str = v['joint_name']
+        backend = make_backend(v['backend'], v['port'], v['baudrate'], v['backend_options'])
+        self.core = DriverCore(backend, self._conversion(v), self._config(v))
+        self.bad_commands = 0
+        self._duration_ns = int(round(v['duration'] * 1e9))
+        self._first_ns = -1
+        self._pub = self.create_publisher(JointState, 'joint_states', REALTIME_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '~/diagnostics',
+                                               DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, 'effort_command', self._on_command, REALTIME_QOS)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_service(Trigger, '~/emergency_stop', self._on_estop)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(Trigger, '~/set_zero', self._on_set_zero)
+        self.create_timer(1.0, self.publish_diagnostics)
+        self._msg = JointState()
+        self._msg.name = [self.joint_name]
+        self._msg.position = [0.0]
+        self._msg.velocity = [0.0]
+        self._msg.effort = [0.0]
+        self._state = self._fault = ''
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name='device_driver_rt',
+                                        daemon=True)
+        self._thread.start()
+
+    # -- parameters ------------------------------------------------------------------------
+    def _declare(self) -> None:
+        d = self._params.declare
+        dc = JointConversion()
+        dd = DriverConfig()
+        d('backend', 'serial', "hardware backend: 'serial' or 'package.module:ClassName' of "
+          'a edcc_ros.core.device.backend.Backend subclass', read_only=True)
+        d('port', '/dev/ttyACM0', 'device port (the emulator prints its own)', read_only=True)
+        d('baudrate', 1_000_000, 'line rate [baud]; ignored by USB CDC-ACM and ptys',
+          read_only=True, low=1200, high=100_000_000)
+        d('backend_options', '', 'extra backend constructor arguments, "key=value,..."',
+          read_only=True)
+        d('rate_hz', 1000.0, 'device sample rate asked for in the handshake [Hz]',
+          read_only=True, low=16.0, high=10000.0)
+        d('joint_name', 'joint', 'joint name in joint_states', read_only=True)
+        d('duration', 0.0, 'stop after this long from the first sample [s]; 0 runs until '
+          'stopped', read_only=True, low=0.0, high=1e7)
+        d('pulses_per_rev', dc.pulses_per_rev, 'encoder lines per motor revolution',
+          read_only=True, low=1, high=1 << 24)
+        d('decoding', dc.decoding, 'quadrature decoding factor (1, 2 or 4 counts per line)',
+          read_only=True, low=1, high=4)
+        d('transmission_ratio', dc.transmission_ratio, 'motor angle per joint unit '
+          '[rad/rad, or rad/m for a capstan: 1/radius]', read_only=True, low=1e-6, high=1e6)
+        d('direction', dc.direction, '+1, or -1 if positive motor motion is negative joint '
+          'motion (applies to encoder and torque)', read_only=True, low=-1, high=1)
+        d('zero_offset_counts', dc.zero_offset_counts, 'encoder count at joint position 0; '
+          '~/set_zero changes it', read_only=True, low=-(1 << 31), high=(1 << 31) - 1)
+        d('torque_constant', dc.torque_constant, 'motor torque constant [N·m/A]',
+          read_only=True, low=1e-9, high=1e3)
+        d('amplifier_scale', dc.amplifier_scale, 'amplifier current at full-scale command '
+          '[A]', read_only=True, low=1e-9, high=1e4)
+        d('max_effort', dc.max_effort, 'saturation of the joint effort [N·m or N]; capped by '
+          'the amplifier full scale', low=1e-9, high=1e6)
+        d('velocity_cutoff_hz', dd.velocity_cutoff_hz, 'first-order low-pass on the backward-'
+          'difference velocity the passivation sees [Hz]; 0 is off', read_only=True,
+          low=0.0, high=1e5)
+        d('command_timeout', dd.command_timeout, 'command watchdog: no fresh command for this '
+          'long zeroes the torque and latches a fault [s]', low=1e-4, high=10.0)
+        d('device_watchdog', dd.device_watchdog, 'the device zeroes its motor by itself after '
+          'this long without a command [s] (sent in the handshake)', read_only=True,
+          low=1e-3, high=10.0)
+        d('link_timeout', dd.link_timeout, 'no sample for this long is a link error [s]',
+          read_only=True, low=1e-3, high=60.0)
+        d('reconnect_period', dd.reconnect_period, 'wait between connection attempts [s]',
+          read_only=True, low=1e-3, high=60.0)
+        d('auto_enable', dd.auto_enable, 'enable at the first connection (never after a '
+          'reconnect)', read_only=True)
+
+    @staticmethod
+    def _conversion(v: dict[str, Any]) -> JointConversion:
+        return JointConversion(v['pulses_per_rev'], v['decoding'], v['transmission_ratio'],
+                               v['direction'], v['zero_offset_counts'], v['torque_constant'],
+                               v['amplifier_scale'], v['max_effort'])
+
+    @staticmethod
+    def _config(v: dict[str, Any]) -> DriverConfig:
+        return DriverConfig(1.0 / v['rate_hz'], v['command_timeout'], v['device_watchdog'],
+                            v['link_timeout'], v['reconnect_period'], v['velocity_cutoff_hz'],
+                            v['auto_enable'])
+
+    def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
+        if name == 'backend':
+            backend_class(value)
+        elif name == 'backend_options':
+            parse_options(value)
+        elif name == 'decoding' and value not in DECODINGS:
+            raise ValueError(f'decoding must be 1, 2 or 4, got {value!r}')
+        elif name == 'direction' and value not in (1, -1):
+            raise ValueError(f'direction must be +1 or -1, got {value!r}')
+        elif name in ('command_timeout', 'device_watchdog', 'link_timeout', 'rate_hz'):
+            if pending['command_timeout'] < 1.0 / pending['rate_hz']:
+                raise ValueError('command_timeout must be at least one sample period')
+        # Whatever the parameter, the whole set must still make a valid device.
+        self._conversion(pending)
+        self._config(pending)
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        core = getattr(self, 'core', None)
+        if core is None:
+            return
+        if 'max_effort' in changes:
+            core.conversion = replace(core.conversion, max_effort=changes['max_effort'])
+        if 'command_timeout' in changes:
+            core.safety.command_timeout_ns = int(round(changes['command_timeout'] * 1e9))
+
+    # -- the real-time loop ----------------------------------------------------------------
+    def _loop(self) -> None:
+        core = self.core
+        try:
+            while not self._stop.is_set():
+                try:
+                    r = core.run_once()
+                    self._report_changes()
+                    if r is None:
+                        if not core.connected:
+                            # connect() itself is rate-limited; do not spin meanwhile.
+                            self._stop.wait(0.01)
+                        continue
+                    self._publish(r.stamp_ns, r.position, r.velocity, r.effort)
+                except Exception as exc:  # noqa: BLE001 - zero torque first, then report
+                    core.fail(exc)
+                    self.get_logger().error(f'loop exception, torque zeroed, fault latched: '
+                                            f'{type(exc).__name__}: {exc}')
+        finally:
+            core.shutdown()
+
+    def _report_changes(self) -> None:
+        """Log link and fault transitions (never per sample)."""
+        core = self.core
+        log = self.get_logger()
+        if core.link_state != self._state:
+            self._state = core.link_state
+            if self._state == CONNECTED:
+                log.info(core.link_message)
+            else:
+                log.warning(core.link_message)
+        if core.safety.fault != self._fault:
+            self._fault = core.safety.fault
+            if self._fault:
+                log.error(f'fault latched, torque zero until ~/reset: {self._fault}')
+
+    def _publish(self, stamp: int, position: float, velocity: float, effort: float) -> None:
+        msg = self._msg
+        set_stamp(msg.header.stamp, stamp)
+        msg.position[0] = position
+        msg.velocity[0] = velocity
+        msg.effort[0] = effort
+        self._pub.publish(msg)
+        if self._duration_ns:
+            if self._first_ns < 0:
+                self._first_ns = stamp
+            elif stamp - self._first_ns >= self._duration_ns:
+                self.finished = True
+                self._stop.set()
+
+    def _on_command(self, msg: JointState) -> None:
+        if (len(msg.effort) != 1 or not math.isfinite(msg.effort[0])
+                or (msg.name and list(msg.name) != [self.joint_name])):
+            self.bad_commands += 1
+            self.get_logger().warn('dropping malformed effort_command',
+                                   throttle_duration_sec=1.0)
+            return
+        self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+
+    # -- services --------------------------------------------------------------------------
+    def _respond(self, response: Any, result: tuple[bool, str], what: str) -> Any:
+        response.success, response.message = result
+        if result[0]:
+            self.get_logger().info(f'{what}: {result[1]}')
+        else:
+            self.get_logger().warning(f'{what} refused: {result[1]}')
+        return response
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> Any:
+        return self._respond(response, self.core.set_enabled(bool(request.data)),
+                             'enable' if request.data else 'disable')
+
+    def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        return self._respond(response, self.core.emergency_stop(), 'emergency stop')
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        return self._respond(response, self.core.reset(), 'reset')
+
+    def _on_set_zero(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        return self._respond(response, self.core.set_zero(), 'set_zero')
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def diagnostics(self) -> dict[str, Any]:
+        st = self.core.status()
+        st['malformed_commands'] = self.bad_commands
+        st['finished'] = int(self.finished)
+        return st
+
+    def publish_diagnostics(self) -> None:
+        st = self.diagnostics()
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(name='device_driver: link', hardware_id=str(st['device']))
+        if st['link_state'] != CONNECTED or st['fault']:
+            status.level = DiagnosticStatus.ERROR
+            status.message = str(st['fault'] or st['link_message'])
+        elif not st['enabled']:
+            status.level = DiagnosticStatus.WARN
+            status.message = 'connected, disabled'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'connected, enabled'
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in st.items()]
+        arr.status = [status]
+        self._diag_pub.publish(arr)
+
+    def on_shutdown(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.core.shutdown()          # idempotent; covers a loop that did not stop in time
+        self.publish_diagnostics()
+        st = self.diagnostics()
+        self.get_logger().info('finished: ' + ', '.join(
+            f'{k}={st[k]}' for k in ('samples', 'missed_samples', 'skipped_samples',
+                                     'late_commands', 'watchdog_trips', 'device_watchdog_trips',
+                                     'link_errors', 'crc_errors', 'frame_errors',
+                                     'saturation_count')))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run([DeviceDriver], args)
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())
