@@ -17,7 +17,7 @@ from std_srvs.srv import SetBool, Trigger
 from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
-from edcc_ros.tools.device_emulator import DeviceEmulator
+from edcc_ros.tools.device_emulator import device_energy, DeviceEmulator
 from graph_helpers import ROOT, RosClient
 
 DT = 1e-3
@@ -211,3 +211,79 @@ def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
     assert p.wait(timeout=30) == 2
     log = procs.log('driver')
     assert 'decoding must be 1, 2 or 4' in log and 'Traceback' not in log
+
+
+def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
+    """driver + emulator + the real virtual_environment and passivation, in real time.
+
+    Passivity at the wall exits is measured and printed, not asserted: see
+    docs/device-driver.md, "Real-time passivity" (a one-sample transport delay already costs
+    EDCC about 2e-3 J per exit offline, and a loaded 2-core machine answers about half the
+    samples).
+    """
+    from edcc_ros.core.records import build_record
+    from edcc_ros.graph import scenario_parameters, write_params_file
+    from edcc_ros.nodes.common import OBSERVER_QOS, stamp_ns
+    sc = get_scenario('pendulum')
+    conv = conversion_for(sc.resolution, sc.max_effort)
+    emu = DeviceEmulator(sc.make_plant(), conv, link=str(tmp_path / 'device'), hold=True)
+    emu.open_port()
+    emu.start()
+    try:
+        params = scenario_parameters(sc, 'edcc', mode='realtime')
+        params['passivation']['wait_for_subscribers'] = 1
+        params['device_driver'] = {
+            'port': emu.port, 'auto_enable': True, 'rate_hz': 1.0 / sc.dt,
+            'pulses_per_rev': conv.pulses_per_rev, 'decoding': conv.decoding,
+            'transmission_ratio': conv.transmission_ratio,
+            'torque_constant': conv.torque_constant,
+            'amplifier_scale': conv.amplifier_scale, 'max_effort': conv.max_effort,
+            'velocity_cutoff_hz': sc.velocity_cutoff_hz}
+        pfile = write_params_file(tmp_path / 'params.yaml', params)
+        js, states = [], []
+        ros.node.create_subscription(
+            JointState, 'joint_states', lambda m: js.append(
+                (stamp_ns(m.header.stamp), m.position[0], m.velocity[0], m.effort[0])),
+            OBSERVER_QOS)
+        ros.node.create_subscription(
+            JointState, 'passivation/state',
+            lambda m: states.append((stamp_ns(m.header.stamp), list(m.position))), OBSERVER_QOS)
+        for name, module in (('virtual_environment', 'edcc_ros.nodes.virtual_environment'),
+                             ('passivation', 'edcc_ros.nodes.passivation'),
+                             ('driver', 'edcc_ros.nodes.device_driver')):
+            procs.start(name, ['-m', module, '--ros-args', '--params-file', str(pfile)])
+        wait_for(ros, lambda: len(states) > 200 and len(js) > 200, 60, 'the loop closed')
+        start_ns = states[-1][0]
+        emu.hold = False                              # let go of the lever
+        wait_for(ros, lambda: js[-1][0] - start_ns > 3.0e9, 30, '3 s of motion')
+        for name in ('driver', 'passivation', 'virtual_environment'):
+            procs.procs[name].send_signal(signal.SIGINT)
+            assert procs.procs[name].wait(timeout=10) == 0, name
+    finally:
+        emu.stop()
+    for name in ('driver', 'passivation', 'virtual_environment'):
+        assert 'Traceback' not in procs.log(name), name
+    import numpy as np
+    rec = build_record([s for s in js if start_ns < s[0] <= start_ns + 3.0e9],
+                       [s for s in states if start_ns < s[0] <= start_ns + 3.0e9])
+    # Published positions are encoder positions: exact multiples of the resolution.
+    counts = np.array([s[1] for s in js]) / conv.resolution
+    assert len(counts) > 1000 and np.abs(counts - counts.round()).max() < 1e-6
+    # Published efforts are what the device applied: quantized i16 commands within the limit
+    # (the passivation's unquantized commands would fail this).
+    wire = np.array([s[3] for s in js]) / conv.full_scale_effort * 32767
+    assert np.abs(wire - wire.round()).max() < 1e-6
+    assert np.abs(wire).max() > 0 and np.abs([s[3] for s in js]).max() <= conv.max_effort
+    # The device's own record of every sample (the collector and the passivation may miss
+    # samples under load; the device cannot).
+    x, energy = map(np.array, device_energy(emu))
+    n = len(x)
+    inside = x > sc.surface
+    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1
+    print(f'end to end: device {n} samples, max penetration {x.max() - sc.surface:.4f} rad, '
+          f'{len(exits)} wall exits, energy there {np.round(energy[exits], 4)} J (min over '
+          f'the run {energy.min():.3g} J); passivation answered {rec.steps} samples')
+    assert n >= 2900
+    # The wall is rendered: the lever enters, is pushed back out, and is held near the
+    # surface (saturation alone, 2 N·m against 50 N·m/rad, allows 0.04 rad).
+    assert len(exits) >= 1 and x.max() - sc.surface < 0.1

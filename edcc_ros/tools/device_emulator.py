@@ -18,6 +18,7 @@ name after :meth:`DeviceEmulator.close_port` (tests unplug the device that way).
 from __future__ import annotations
 
 import argparse
+from array import array
 from dataclasses import dataclass
 import errno
 import os
@@ -63,19 +64,27 @@ class DeviceEmulator:
         :meth:`open_port`); None to use the pty's own name.
     :param default_watchdog_ms: device watchdog if the host asks for 0 [ms].
     :param version: protocol version it speaks (tests set a wrong one).
+    :param hold: start with the plant held still (a hand on the lever) until ``hold`` is set
+        False; it samples and talks meanwhile. Lets a test close the loop before the motion.
     """
 
     MAX_WATCHDOG_MS = 1000
 
     def __init__(self, plant: Plant, conversion: JointConversion, link: str | None = None,
-                 default_watchdog_ms: int = 50, version: int = PROTOCOL_VERSION) -> None:
+                 default_watchdog_ms: int = 50, version: int = PROTOCOL_VERSION,
+                 hold: bool = False) -> None:
         self.plant = plant
+        self.hold = hold
         self.conversion = conversion
         self.link = link
         self.default_watchdog_ms = default_watchdog_ms
         self.version = version
         self.period_us = int(round(getattr(plant, 'dt') * 1e6))
         self.records: list[CommandRecord] = []
+        #: Per sample sent (while streaming, not held): encoder count and the command held
+        #: over the interval that ended at it, i.e. the device's own truth for energy checks.
+        self.sample_counts = array('q')
+        self.sample_applied = array('i')
         self.watchdog_trips = 0
         self.handshakes = 0
         self.tick = 0
@@ -242,14 +251,31 @@ class DeviceEmulator:
             self._rx_errors_seen = errors
             status |= STATUS_RX_ERROR
         counts = self.conversion.counts(self.plant.position)
+        if not self.hold:
+            self.sample_counts.append(counts)
+            self.sample_applied.append(self._applied)
         self._write(encode_sample(Sample(
             self._seq, int((now - self._t0) * 1e6), counts, self._applied, status,
             self._last_cmd_seq)))
-        hold = self._command if (self._enable and not self._tripped) else 0
-        self.plant.step(self.conversion.effort(hold / COMMAND_FULL_SCALE))
-        self._applied = hold
+        held = self._command if (self._enable and not self._tripped) else 0
+        if not self.hold:
+            self.plant.step(self.conversion.effort(held / COMMAND_FULL_SCALE))
+        self._applied = held
         self._seq = (self._seq + 1) & 0xFFFF
         self.tick += 1
+
+
+def device_energy(emulator: DeviceEmulator) -> tuple[list[float], list[float]]:
+    """(positions, energy) per sample from the device's own record: the energy absorbed by
+    the controller, ``E[k] = E[k-1] + f[k-1] (x[k] - x[k-1])`` (eq. 1) with the force the
+    device actually applied and the positions its encoder reported, over every sample."""
+    conv = emulator.conversion
+    xs = [conv.position(c) for c in emulator.sample_counts]
+    energy = [0.0] * len(xs)
+    for k in range(1, len(xs)):
+        f = -conv.effort(emulator.sample_applied[k] / COMMAND_FULL_SCALE)
+        energy[k] = energy[k - 1] + f * (xs[k] - xs[k - 1])
+    return xs, energy
 
 
 def write_log(records: Sequence[CommandRecord], out: TextIO) -> None:
