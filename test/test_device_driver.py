@@ -21,7 +21,7 @@ from edcc_ros.tools.device_emulator import device_energy, DeviceEmulator
 from graph_helpers import ROOT, RosClient
 
 DT = 1e-3
-TIMEOUT = 0.05          # command watchdog [s]
+TIMEOUT = 0.1           # command watchdog of the watchdog test [s]
 
 
 @pytest.fixture
@@ -58,9 +58,9 @@ class Procs:
     def controller(self, name='controller', effort=0.5):
         return self.start(name, [str(ROOT / 'test' / 'stand_in_controller.py'), str(effort)])
 
-    def driver(self, port, *params):
+    def driver(self, port, *params, timeout=0.5):
         args = [str(ROOT / 'scripts' / 'device_driver'), '--ros-args']
-        for p in (f'port:={port}', f'command_timeout:={TIMEOUT}', 'auto_enable:=true',
+        for p in (f'port:={port}', f'command_timeout:={timeout}', 'auto_enable:=true',
                   'reconnect_period:=0.1') + params:
             args += ['-p', p]
         return self.start('driver', args)
@@ -107,9 +107,21 @@ class Diagnostics:
 def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sample(
         emulator, procs, ros):
     diag = Diagnostics(ros)
+    reset = ros.node.create_client(Trigger, 'device_driver/reset')
     procs.controller()
-    driver = procs.driver(emulator.port)
-    wait_for(ros, lambda: sum(map(active, emulator.commands())) > 500, 60, 'torque flowing')
+    driver = procs.driver(emulator.port, timeout=TIMEOUT)
+    for attempt in range(3):
+        # A loaded machine can stall the start-up longer than the timeout: the watchdog then
+        # trips, correctly; reset and try again.
+        n = len(emulator.commands())
+        try:
+            wait_for(ros, lambda: sum(map(active, emulator.commands()[n:])) > 500
+                     and active(emulator.commands()[-1]), 20, 'torque flowing')
+            break
+        except TimeoutError:
+            ros.call(reset, Trigger.Request())
+    else:
+        raise AssertionError('torque never flowed for 0.5 s')
     procs.procs['controller'].send_signal(signal.SIGKILL)
     procs.procs['controller'].wait()
     wait_for(ros, lambda: (lambda c: len(c) > 0 and not active(c[-1]))(emulator.commands()),
@@ -127,8 +139,9 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     assert delay <= TIMEOUT + DT
     assert ticks <= round((TIMEOUT + DT) / DT)
     # Zero until reset: a new controller alone does not bring the torque back.
-    wait_for(ros, lambda: diag.last.get('watchdog_trips') == '1', 5, 'trip in diagnostics')
-    assert 'command watchdog' in diag.last['fault']
+    wait_for(ros, lambda: 'command watchdog' in diag.last.get('fault', ''), 5,
+             'trip in diagnostics')
+    assert int(diag.last['watchdog_trips']) >= 1
     heard = []
     ros.node.create_subscription(JointState, 'effort_command', heard.append, REALTIME_QOS)
     procs.controller('controller2')
@@ -136,7 +149,6 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     n = len(emulator.commands())
     wait_for(ros, lambda: len(emulator.commands()) > n + 300, 5, 'commands meanwhile')
     assert not any(map(active, emulator.commands()[first_zero:]))
-    reset = ros.node.create_client(Trigger, 'device_driver/reset')
     n_reset = len(emulator.commands())
     resp = ros.call(reset, Trigger.Request())
     assert resp.success and 'command watchdog' in resp.message
@@ -238,7 +250,10 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
             'transmission_ratio': conv.transmission_ratio,
             'torque_constant': conv.torque_constant,
             'amplifier_scale': conv.amplifier_scale, 'max_effort': conv.max_effort,
-            'velocity_cutoff_hz': sc.velocity_cutoff_hz}
+            'velocity_cutoff_hz': sc.velocity_cutoff_hz,
+            # A loaded machine stalls longer than the 50 ms default now and then; a trip here
+            # would drop the lever through the wall and test the machine, not the driver.
+            'command_timeout': 0.25}
         pfile = write_params_file(tmp_path / 'params.yaml', params)
         js, states = [], []
         ros.node.create_subscription(

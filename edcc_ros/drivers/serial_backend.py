@@ -19,11 +19,14 @@ from edcc_ros.core.device.protocol import (COMMAND_FULL_SCALE, decode_hello, dec
 
 #: How long one blocking read waits at most [s]; read_sample loops up to its own timeout.
 READ_SLICE = 0.005
+#: A device that does not take a frame for this long is a link failure [s]. Longer than the
+#: device watchdog is harmless: the device has zeroed its motor by then.
+WRITE_TIMEOUT = 0.2
 
 
 def _open_pyserial(port: str, baudrate: int) -> Any:
     import serial  # type: ignore[import-untyped]  # here: the pure parts never need pyserial
-    return serial.Serial(port, baudrate, timeout=READ_SLICE, write_timeout=0.05)
+    return serial.Serial(port, baudrate, timeout=READ_SLICE, write_timeout=WRITE_TIMEOUT)
 
 
 def to_wire(command: float) -> int:

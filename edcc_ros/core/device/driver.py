@@ -120,6 +120,8 @@ class DriverCore:
         self._next_attempt = 0.0
         self._last_status = 0
         self._write_error = ''
+        self._sent_since_sample = False
+        self._last_sent = (False, 0.0)
 
     # -- connection ------------------------------------------------------------------------
     @property
@@ -226,8 +228,12 @@ class DriverCore:
             self._latest_ns = now_ns
             self._last_counts = sample.counts
             self._have_sample = True
-            enable, command = self.safety.output(now_ns)
-            self._send_locked(enable, command)
+            out = self.safety.output(now_ns)
+            # Once per sample at least (the device watchdog's keep-alive), and at once when
+            # the output changed; not twice when a fresh command already went out.
+            if not self._sent_since_sample or out != self._last_sent:
+                self._send_locked(*out)
+            self._sent_since_sample = False
             r.stamp_ns = now_ns
             r.counts = sample.counts
             r.position = position
@@ -241,6 +247,8 @@ class DriverCore:
         try:
             self.backend.write_command(enable, command)
             self.commands_sent += 1
+            self._sent_since_sample = True
+            self._last_sent = (enable, command)
         except LinkError as exc:
             # Handled by the loop thread, which owns the backend's lifetime.
             self._write_error = str(exc) or 'write failed'
