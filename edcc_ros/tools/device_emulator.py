@@ -292,15 +292,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--watchdog-ms', type=int, default=50,
                     help='device watchdog if the host asks for 0 [ms]')
     ap.add_argument('--log', default='', help='write the commands received here (CSV)')
+    ap.add_argument('--record', default='',
+                    help='write the per-sample device record here at exit (.npz: counts, '
+                    'applied, position, energy)')
+    ap.add_argument('--hold', action='store_true',
+                    help='hold the plant still until SIGUSR1 (close the loop first)')
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario)
     resolution = sc.resolution if sc.resolution > 0 else 1e-6
     max_effort = sc.max_effort if sc.max_effort != float('inf') else 10.0
     conv = conversion_for(resolution, max_effort)
-    emu = DeviceEmulator(sc.make_plant(), conv, args.link or None, args.watchdog_ms)
+    emu = DeviceEmulator(sc.make_plant(), conv, args.link or None, args.watchdog_ms,
+                         hold=args.hold)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def release(*_: object) -> None:
+        emu.hold = False
+    signal.signal(signal.SIGUSR1, release)
     port = emu.open_port()
     print(f'port: {port}', flush=True)
     print('driver parameters: ' + ' '.join(
@@ -320,6 +330,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.log:
             with open(args.log, 'w', encoding='utf-8') as f:
                 write_log(emu.commands(), f)
+        if args.record:
+            import numpy as np
+            xs, energy = device_energy(emu)
+            np.savez(args.record, counts=np.array(emu.sample_counts),
+                     applied=np.array(emu.sample_applied), position=np.array(xs),
+                     energy=np.array(energy))
         print(f'received {len(emu.records)} commands, {emu.handshakes} handshakes, '
               f'{emu.watchdog_trips} watchdog trips', flush=True)
     return 0
