@@ -138,8 +138,8 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     delay = rec[first_zero].time - rec[fresh].time
     ticks = rec[first_zero].tick - rec[fresh].tick
     print(f'last fresh command to first zero: {delay * 1e3:.2f} ms, {ticks} device samples')
+    # Time, not ticks: after a stall the emulator catches up on its ticks in a burst.
     assert delay <= TIMEOUT + DT
-    assert ticks <= round((TIMEOUT + DT) / DT)
     # Zero until reset: a new controller alone does not bring the torque back.
     wait_for(ros, lambda: 'command watchdog' in diag.last.get('fault', ''), 5,
              'trip in diagnostics')

@@ -143,12 +143,14 @@ def test_commands_are_matched_by_stamp():
     k2 = r2.stamp_ns
     core = rig.core
     assert core.on_command(k2 + MS, 1.0) == 'dropped'     # a sample not published yet
+    assert core.on_command(k1 + 1, 1.0) == 'dropped'      # a stamp never published
+    assert core.on_command(500 * MS, 1.0) == 'dropped'    # e.g. another graph's lockstep
     assert core.on_command(k1, 1.0) == 'late'             # answers the previous sample
     assert core.on_command(k1, 1.0) == 'dropped'          # duplicate
     assert core.on_command(k2, 0.5) == 'ok'
     assert core.on_command(k1, 0.5) == 'dropped'          # older than the one held
     st = core.status()
-    assert st['late_commands'] == 1 and st['dropped_commands'] == 3
+    assert st['late_commands'] == 1 and st['dropped_commands'] == 5
     core.set_enabled(False)
     core.set_enabled(True)
     assert core.on_command(k2, 0.5) == 'dropped'          # from before the enable

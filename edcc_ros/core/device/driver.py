@@ -16,6 +16,7 @@ real time); link timing uses ``monotonic``.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 import math
 import threading
@@ -32,6 +33,8 @@ from edcc_ros.core.validation import non_negative, positive
 #: Link states reported in diagnostics.
 DISCONNECTED = 'disconnected'
 CONNECTED = 'connected'
+#: Stamps of the samples published most recently; a command must answer one of them.
+PUBLISHED_KEPT = 256
 #: Skipped samples up to this many are bridged by interpolation in the velocity estimate;
 #: beyond, the estimate restarts (reports 0 for one sample) rather than spike.
 MAX_BRIDGED = 10
@@ -122,6 +125,10 @@ class DriverCore:
         self._write_error = ''
         self._sent_since_sample = False
         self._last_sent = (False, 0.0)
+        # A command must answer a sample this driver published: a stamp from anywhere else
+        # (another graph on the same ROS domain, a replayed bag) would arm the watchdog
+        # with a meaningless time, or worse, pass for a fresh command.
+        self._published: deque[int] = deque(maxlen=PUBLISHED_KEPT)
 
     # -- connection ------------------------------------------------------------------------
     @property
@@ -226,6 +233,7 @@ class DriverCore:
                 self.device_faults += 1
                 self.safety.latch('device reports a fault')
             self._latest_ns = now_ns
+            self._published.append(now_ns)
             self._last_counts = sample.counts
             self._have_sample = True
             out = self.safety.output(now_ns)
@@ -256,12 +264,11 @@ class DriverCore:
     def on_command(self, stamp_ns: int, effort: float) -> str:
         """A command answering sample ``stamp_ns`` (joint effort [N·m or N]): saturate,
         check, and send at once (the loop re-sends it each sample while it is fresh)."""
-        if not math.isfinite(effort):
-            with self._lock:
-                self.safety.dropped_commands += 1
-            return DROPPED
         command, saturated = self.conversion.command(effort)
         with self._lock:
+            if not math.isfinite(effort) or stamp_ns not in self._published:
+                self.safety.dropped_commands += 1
+                return DROPPED
             verdict = self.safety.accept(stamp_ns, command, self._latest_ns)
             if verdict == DROPPED:
                 return verdict
