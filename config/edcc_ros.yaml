@@ -49,3 +49,26 @@ passivation:
     memory_resolution: 0.0      # [m or rad]
     memory_capacity: 1000000
     wait_for_subscribers: 0
+device_driver:                  # real hardware (docs/device-driver.md); replaces sim_device
+  ros__parameters:
+    backend: serial             # serial | package.module:ClassName
+    port: /dev/ttyACM0
+    baudrate: 1000000           # [baud]; ignored by USB CDC-ACM and ptys
+    backend_options: ''         # key=value,... for the backend's constructor
+    rate_hz: 1000.0             # [Hz] device sample rate asked for in the handshake
+    joint_name: joint
+    duration: 0.0               # [s]; 0 runs until stopped
+    pulses_per_rev: 1024        # encoder lines per motor revolution
+    decoding: 4                 # 1 | 2 | 4 counts per line
+    transmission_ratio: 10.0    # motor angle per joint unit [rad/rad or rad/m]
+    direction: 1                # +1 | -1
+    zero_offset_counts: 0       # encoder count at position 0 (~/set_zero sets it)
+    torque_constant: 0.05       # [N·m/A]
+    amplifier_scale: 5.0        # [A] at full-scale command
+    max_effort: 2.0             # [N·m or N] joint effort saturation
+    velocity_cutoff_hz: 0.0     # [Hz]; 0 pure backward difference
+    command_timeout: 0.05       # [s] command watchdog (latches)
+    device_watchdog: 0.1        # [s] the device zeroes its motor by itself after this
+    link_timeout: 0.1           # [s] no sample for this long is a link error
+    reconnect_period: 0.5       # [s]
+    auto_enable: false          # enable at the first connection only

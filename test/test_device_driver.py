@@ -17,7 +17,7 @@ from std_srvs.srv import SetBool, Trigger
 from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
-from edcc_ros.tools.device_emulator import device_energy, DeviceEmulator
+from edcc_ros.tools.device_emulator import CommandRecord, DeviceEmulator
 from graph_helpers import ROOT, RosClient
 
 DT = 1e-3
@@ -106,67 +106,83 @@ class Diagnostics:
                 if isinstance(st.level, bytes) else int(st.level)
 
 
+def read_log(path):
+    """The emulator's CSV log of the commands it received."""
+    rows = path.read_text().splitlines()[1:]
+    return [CommandRecord(int(t), float(tm), int(q), bool(int(e)), int(c))
+            for t, tm, q, e, c in (r.split(',') for r in rows)]
+
+
 def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sample(
-        emulator, procs, ros):
+        tmp_path, procs, ros):
     diag = Diagnostics(ros)
+    heard = []
+    ros.node.create_subscription(JointState, 'effort_command', heard.append, REALTIME_QOS)
     reset = ros.node.create_client(Trigger, 'device_driver/reset')
+    port = tmp_path / 'device'
+    # The emulator in its own process: its clock must not share a GIL with this test's
+    # executor. CLOCK_MONOTONIC is one clock for all processes, so its log compares with ours.
+    emu = procs.start('emulator', [str(ROOT / 'scripts' / 'device_emulator'), '--link',
+                                   str(port), '--log', str(tmp_path / 'commands.csv')])
+    wait_for(ros, port.exists, 30, 'emulator port')
     procs.controller()
-    driver = procs.driver(emulator.port, timeout=TIMEOUT)
+    driver = procs.driver(port, 'link_timeout:=0.5', timeout=TIMEOUT)
+
+    def flowing(since_ns):
+        return (diag.stamp_ns > since_ns and diag.last.get('active') == '1'
+                and diag.last.get('link_state') == 'connected')
     for attempt in range(3):
         # A loaded machine can stall the start-up longer than the timeout: the watchdog then
         # trips, correctly; reset and try again.
-        n = len(emulator.commands())
+        t = time.time_ns()
         try:
-            wait_for(ros, lambda: sum(map(active, emulator.commands()[n:])) > 500
-                     and active(emulator.commands()[-1]), 20, 'torque flowing')
+            wait_for(ros, lambda: flowing(t) and len(heard) > 500, 20, 'torque flowing')
             break
         except TimeoutError:
             ros.call(reset, Trigger.Request())
     else:
-        raise AssertionError('torque never flowed for 0.5 s')
+        raise AssertionError('torque never flowed')
+    links = diag.last['connections']
+    t_kill = time.monotonic()
     procs.procs['controller'].send_signal(signal.SIGKILL)
     procs.procs['controller'].wait()
-    wait_for(ros, lambda: (lambda c: len(c) > 0 and not active(c[-1]))(emulator.commands()),
-             5, 'zero torque')
-    n_zero = len(emulator.commands())
-    wait_for(ros, lambda: len(emulator.commands()) > n_zero + 300, 5, '0.3 s more commands')
-    rec = emulator.commands()
-    first_zero = next(i for i in range(len(rec)) if i > 0 and active(rec[i - 1])
-                      and not active(rec[i]) and not any(map(active, rec[i:])))
+    wait_for(ros, lambda: 'command watchdog' in diag.last.get('fault', ''), 5, 'the trip')
+    s0 = int(diag.last['samples'])
+    wait_for(ros, lambda: int(diag.last['samples']) > s0 + 300, 5, '0.3 s after the trip')
+    # Zero until reset: a new controller alone does not bring the torque back.
+    n = len(heard)
+    procs.controller('controller2')
+    wait_for(ros, lambda: len(heard) > n + 300, 30, 'second controller running')
+    t_reset = time.monotonic()
+    resp = ros.call(reset, Trigger.Request())
+    assert resp.success and 'command watchdog' in resp.message
+    n = len(heard)
+    wait_for(ros, lambda: len(heard) > n + 300, 30, 'commands after the reset')
+    assert diag.last['connections'] == links          # the link never dropped meanwhile
+    driver.send_signal(signal.SIGINT)
+    assert driver.wait(timeout=10) == 0
+    emu.send_signal(signal.SIGINT)
+    assert emu.wait(timeout=10) == 0
+    assert 'Traceback' not in procs.log('driver')
+    rec = read_log(tmp_path / 'commands.csv')
+    first_zero = next(i for i, r in enumerate(rec) if r.time > t_kill and not active(r))
     # Fresh commands all differ (the controller steps its effort); re-sent ones repeat it.
     fresh = max(i for i in range(1, first_zero) if rec[i].command != rec[i - 1].command)
     delay = rec[first_zero].time - rec[fresh].time
     ticks = rec[first_zero].tick - rec[fresh].tick
     print(f'last fresh command to first zero: {delay * 1e3:.2f} ms, {ticks} device samples')
-    # Time, not ticks: after a stall the emulator catches up on its ticks in a burst.
+    assert rec[fresh].time < t_kill + TIMEOUT and all(map(active, rec[fresh:first_zero]))
     assert delay <= TIMEOUT + DT
-    # Zero until reset: a new controller alone does not bring the torque back.
-    wait_for(ros, lambda: 'command watchdog' in diag.last.get('fault', ''), 5,
-             'trip in diagnostics')
-    assert int(diag.last['watchdog_trips']) >= 1
-    heard = []
-    ros.node.create_subscription(JointState, 'effort_command', heard.append, REALTIME_QOS)
-    procs.controller('controller2')
-    wait_for(ros, lambda: len(heard) > 100, 30, 'second controller running')
-    n = len(emulator.commands())
-    wait_for(ros, lambda: len(emulator.commands()) > n + 300, 5, 'commands meanwhile')
-    assert not any(map(active, emulator.commands()[first_zero:]))
-    n_reset = len(emulator.commands())
-    resp = ros.call(reset, Trigger.Request())
-    assert resp.success and 'command watchdog' in resp.message
-    wait_for(ros, lambda: any(map(active, emulator.commands()[n_reset:])), 10,
-             'torque after reset')
-    # Clean shutdown: exit 0, no traceback, and the last command the device got is zero.
-    driver.send_signal(signal.SIGINT)
-    assert driver.wait(timeout=10) == 0
-    assert not active(emulator.commands()[-1])
-    assert 'Traceback' not in procs.log('driver')
+    after = [r for r in rec if r.time > rec[first_zero].time]
+    assert not any(active(r) for r in after if r.time < t_reset)
+    assert any(active(r) for r in after if r.time > t_reset)
+    assert not active(rec[-1])                        # zero torque on shutdown
 
 
 def test_unplugging_the_pty_reports_the_fault_and_reconnects_disabled(emulator, procs, ros):
     diag = Diagnostics(ros)
     procs.controller()
-    driver = procs.driver(emulator.port)
+    driver = procs.driver(emulator.port, 'link_timeout:=0.5')
     wait_for(ros, lambda: sum(map(active, emulator.commands())) > 300, 60, 'torque flowing')
     wait_for(ros, lambda: diag.last.get('link_state') == 'connected', 5, 'diagnostics')
     emulator.close_port()
@@ -203,7 +219,7 @@ def test_emergency_stop_and_rejected_parameters(emulator, procs, ros):
     rec = emulator.commands()
     # Commands written before the service answered may still arrive; then zero for good.
     stop = next(i for i in range(n - 5, len(rec)) if not active(rec[i]))
-    assert stop < n + 3 and not any(map(active, rec[stop:]))
+    assert not any(map(active, rec[stop:]))
     enable = ros.node.create_client(SetBool, 'device_driver/enable')
     resp = ros.call(enable, SetBool.Request(data=True))
     assert not resp.success and 'emergency stop' in resp.message

@@ -260,3 +260,30 @@ def test_conversion_of_the_papers_device():
     assert conv.command(3.0) == (pytest.approx(-0.8), True)
     assert conv.command(math.nan) == (0.0, True)
     assert conv.with_zero(5).position(5) == 0.0
+
+
+def test_handshake_with_the_emulator_refuses_a_wrong_version_or_period(tmp_path):
+    from edcc_ros.core.device.backend import LinkError
+    from edcc_ros.core.device.conversion import conversion_for
+    from edcc_ros.core.scenarios import get_scenario
+    from edcc_ros.tools.device_emulator import DeviceEmulator
+    sc = get_scenario('pendulum')
+    conv = conversion_for(sc.resolution, sc.max_effort)
+    for version, period, expect in ((2, 1e-3, 'protocol version 2'),
+                                    (1, 2e-3, 'device samples every 1000 us'),
+                                    (1, 1e-3, None)):
+        emu = DeviceEmulator(sc.make_plant(), conv, str(tmp_path / f'dev{version}{period}'),
+                             version=version)
+        emu.open_port()
+        emu.start()
+        backend = SerialBackend(emu.port, handshake_timeout='2.0')
+        try:
+            if expect is None:
+                assert 'protocol v1' in backend.open(period, 0.1)
+                assert backend.read_sample(1.0) is not None
+            else:
+                with pytest.raises(LinkError, match=expect):
+                    backend.open(period, 0.1)
+        finally:
+            backend.close()
+            emu.stop()
