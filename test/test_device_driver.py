@@ -1,0 +1,327 @@
+"""device_driver as a process against the device emulator (a plant behind a pty), in real time.
+
+The emulator runs in this process, so the test reads exactly what the device received; the
+driver and the stand-in controller are their own processes, so SIGKILL and SIGINT are real.
+"""
+
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import pytest
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from edcc_ros.core.device.conversion import conversion_for
+from edcc_ros.core.scenarios import get_scenario
+from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
+from edcc_ros.tools.device_emulator import CommandRecord, DeviceEmulator
+from graph_helpers import ROOT, RosClient
+
+DT = 1e-3
+TIMEOUT = 0.1           # command watchdog of the watchdog test [s]
+
+
+@pytest.fixture
+def ros():
+    client = RosClient('driver_test_client')
+    yield client
+    client.close()
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    sc = get_scenario('pendulum')
+    emu = DeviceEmulator(sc.make_plant(), conversion_for(sc.resolution, sc.max_effort),
+                         link=str(tmp_path / 'device'))
+    emu.open_port()
+    emu.start()
+    yield emu
+    emu.stop()
+
+
+class Procs:
+    """Child processes of one test, all killed at the end whatever happens."""
+
+    def __init__(self, tmp_path):
+        self.tmp = tmp_path
+        self.procs = {}
+
+    def start(self, name, args):
+        log = open(self.tmp / f'{name}.log', 'wb')
+        self.procs[name] = subprocess.Popen([sys.executable, *args], stdout=log,
+                                            stderr=subprocess.STDOUT)
+        return self.procs[name]
+
+    def controller(self, name='controller', effort=0.5):
+        return self.start(name, [str(ROOT / 'test' / 'stand_in_controller.py'), str(effort)])
+
+    def driver(self, port, *params, timeout=0.5):
+        args = [str(ROOT / 'scripts' / 'device_driver'), '--ros-args']
+        for p in (f'port:={port}', f'command_timeout:={timeout}', 'auto_enable:=true',
+                  'reconnect_period:=0.1') + params:
+            args += ['-p', p]
+        return self.start('driver', args)
+
+    def log(self, name):
+        return (self.tmp / f'{name}.log').read_text()
+
+    def stop_all(self):
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.stop_all()
+
+
+def wait_for(ros, predicate, timeout, what):
+    """Spin the client until ``predicate`` holds (the emulator runs on its own thread)."""
+    ros.spin_until(predicate, timeout, what)
+
+
+def active(r):
+    return r.enable and r.command != 0
+
+
+class Diagnostics:
+    def __init__(self, ros):
+        self.last = {}
+        self.stamp_ns = 0
+        ros.node.create_subscription(DiagnosticArray, 'device_driver/diagnostics',
+                                     self._on, DIAGNOSTICS_QOS)
+
+    def _on(self, msg):
+        self.stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        for st in msg.status:
+            self.last = {kv.key: kv.value for kv in st.values}
+            self.last['level'] = int.from_bytes(st.level, 'little') \
+                if isinstance(st.level, bytes) else int(st.level)
+
+
+def read_log(path):
+    """The emulator's CSV log of the commands it received."""
+    rows = path.read_text().splitlines()[1:]
+    return [CommandRecord(int(t), float(tm), int(q), bool(int(e)), int(c))
+            for t, tm, q, e, c in (r.split(',') for r in rows)]
+
+
+def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sample(
+        tmp_path, procs, ros):
+    diag = Diagnostics(ros)
+    heard = []
+    ros.node.create_subscription(JointState, 'effort_command', heard.append, REALTIME_QOS)
+    reset = ros.node.create_client(Trigger, 'device_driver/reset')
+    port = tmp_path / 'device'
+    # The emulator in its own process: its clock must not share a GIL with this test's
+    # executor. CLOCK_MONOTONIC is one clock for all processes, so its log compares with ours.
+    emu = procs.start('emulator', [str(ROOT / 'scripts' / 'device_emulator'), '--link',
+                                   str(port), '--log', str(tmp_path / 'commands.csv')])
+    wait_for(ros, port.exists, 30, 'emulator port')
+    procs.controller()
+    driver = procs.driver(port, 'link_timeout:=0.5', timeout=TIMEOUT)
+
+    def flowing(since_ns):
+        return (diag.stamp_ns > since_ns and diag.last.get('active') == '1'
+                and diag.last.get('link_state') == 'connected')
+    for attempt in range(3):
+        # A loaded machine can stall the start-up longer than the timeout: the watchdog then
+        # trips, correctly; reset and try again.
+        t = time.time_ns()
+        try:
+            wait_for(ros, lambda: flowing(t) and len(heard) > 500, 20, 'torque flowing')
+            break
+        except TimeoutError:
+            ros.call(reset, Trigger.Request())
+    else:
+        raise AssertionError('torque never flowed')
+    links = diag.last['connections']
+    t_kill = time.monotonic()
+    procs.procs['controller'].send_signal(signal.SIGKILL)
+    procs.procs['controller'].wait()
+    wait_for(ros, lambda: 'command watchdog' in diag.last.get('fault', ''), 5, 'the trip')
+    s0 = int(diag.last['samples'])
+    wait_for(ros, lambda: int(diag.last['samples']) > s0 + 300, 5, '0.3 s after the trip')
+    # Zero until reset: a new controller alone does not bring the torque back.
+    n = len(heard)
+    procs.controller('controller2')
+    wait_for(ros, lambda: len(heard) > n + 300, 30, 'second controller running')
+    t_reset = time.monotonic()
+    resp = ros.call(reset, Trigger.Request())
+    assert resp.success and 'command watchdog' in resp.message
+    n = len(heard)
+    wait_for(ros, lambda: len(heard) > n + 300, 30, 'commands after the reset')
+    assert diag.last['connections'] == links          # the link never dropped meanwhile
+    driver.send_signal(signal.SIGINT)
+    assert driver.wait(timeout=10) == 0
+    emu.send_signal(signal.SIGINT)
+    assert emu.wait(timeout=10) == 0
+    assert 'Traceback' not in procs.log('driver')
+    rec = read_log(tmp_path / 'commands.csv')
+    first_zero = next(i for i, r in enumerate(rec) if r.time > t_kill and not active(r))
+    # Fresh commands all differ (the controller steps its effort); re-sent ones repeat it.
+    fresh = max(i for i in range(1, first_zero) if rec[i].command != rec[i - 1].command)
+    delay = rec[first_zero].time - rec[fresh].time
+    ticks = rec[first_zero].tick - rec[fresh].tick
+    print(f'last fresh command to first zero: {delay * 1e3:.2f} ms, {ticks} device samples')
+    assert rec[fresh].time < t_kill + TIMEOUT and all(map(active, rec[fresh:first_zero]))
+    assert delay <= TIMEOUT + DT
+    after = [r for r in rec if r.time > rec[first_zero].time]
+    assert not any(active(r) for r in after if r.time < t_reset)
+    assert any(active(r) for r in after if r.time > t_reset)
+    assert not active(rec[-1])                        # zero torque on shutdown
+
+
+def test_unplugging_the_pty_reports_the_fault_and_reconnects_disabled(emulator, procs, ros):
+    diag = Diagnostics(ros)
+    procs.controller()
+    driver = procs.driver(emulator.port, 'link_timeout:=0.5')
+    wait_for(ros, lambda: sum(map(active, emulator.commands())) > 300, 60, 'torque flowing')
+    wait_for(ros, lambda: diag.last.get('link_state') == 'connected', 5, 'diagnostics')
+    emulator.close_port()
+    wait_for(ros, lambda: diag.last.get('link_state') == 'disconnected', 5, 'link fault')
+    assert diag.last['level'] == 2 and int(diag.last['link_errors']) == 1
+    assert diag.last['enabled'] == '0'
+    emulator.open_port()                      # the port comes back under the same name
+    wait_for(ros, lambda: diag.last.get('link_state') == 'connected', 10, 'reconnected')
+    n = len(emulator.commands())
+    wait_for(ros, lambda: len(emulator.commands()) > n + 300, 5, 'commands after reconnect')
+    # The controller never stopped, yet nothing but zero reached the device.
+    assert emulator.handshakes == 2
+    assert not any(map(active, emulator.commands()[n:]))
+    assert diag.last['enabled'] == '0' and diag.last['level'] == 1
+    enable = ros.node.create_client(SetBool, 'device_driver/enable')
+    n = len(emulator.commands())
+    assert ros.call(enable, SetBool.Request(data=True)).success
+    wait_for(ros, lambda: any(map(active, emulator.commands()[n:])), 10, 'torque again')
+    driver.send_signal(signal.SIGINT)
+    assert driver.wait(timeout=10) == 0
+    log = procs.log('driver')
+    assert 'link lost' in log and 'Traceback' not in log
+    assert not active(emulator.commands()[-1])
+
+
+def test_emergency_stop_and_rejected_parameters(emulator, procs, ros):
+    procs.controller()
+    driver = procs.driver(emulator.port)
+    wait_for(ros, lambda: sum(map(active, emulator.commands())) > 100, 60, 'torque flowing')
+    estop = ros.node.create_client(Trigger, 'device_driver/emergency_stop')
+    assert ros.call(estop, Trigger.Request()).success
+    n = len(emulator.commands())
+    wait_for(ros, lambda: len(emulator.commands()) > n + 100, 5, 'commands after e-stop')
+    rec = emulator.commands()
+    # Commands written before the service answered may still arrive; then zero for good.
+    stop = next(i for i in range(n - 5, len(rec)) if not active(rec[i]))
+    assert not any(map(active, rec[stop:]))
+    enable = ros.node.create_client(SetBool, 'device_driver/enable')
+    resp = ros.call(enable, SetBool.Request(data=True))
+    assert not resp.success and 'emergency stop' in resp.message
+    bad = ros.set_parameter('device_driver', 'max_effort', -1.0)
+    assert not bad.successful
+    bad = ros.set_parameter('device_driver', 'command_timeout', 1e-5)
+    assert not bad.successful
+    ok = ros.set_parameter('device_driver', 'max_effort', 1.0)
+    assert ok.successful, ok.reason
+    ro = ros.set_parameter('device_driver', 'port', '/dev/null')
+    assert not ro.successful
+    driver.send_signal(signal.SIGTERM)
+    assert driver.wait(timeout=10) == 0
+    assert 'Traceback' not in procs.log('driver')
+
+
+def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
+    p = procs.driver(str(tmp_path / 'nothing'), 'decoding:=3')
+    assert p.wait(timeout=30) == 2
+    log = procs.log('driver')
+    assert 'decoding must be 1, 2 or 4' in log and 'Traceback' not in log
+
+
+def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
+    """driver + emulator + the real virtual_environment and passivation, in real time.
+
+    Passivity at the wall exits is measured and printed, not asserted: see
+    docs/device-driver.md, "Real-time passivity" (a one-sample transport delay already costs
+    EDCC about 2e-3 J per exit offline, and a loaded 2-core machine answers about half the
+    samples).
+    """
+    from edcc_ros.core.records import build_record
+    from edcc_ros.graph import scenario_parameters, write_params_file
+    from edcc_ros.nodes.common import OBSERVER_QOS, stamp_ns
+    diag = Diagnostics(ros)
+    sc = get_scenario('pendulum')
+    conv = conversion_for(sc.resolution, sc.max_effort)
+    # Its own process, so that its clock does not share a GIL with this test's collector.
+    port = str(tmp_path / 'device')
+    emu = procs.start('emulator', [str(ROOT / 'scripts' / 'device_emulator'), '--link', port,
+                                   '--hold', '--record', str(tmp_path / 'device.npz')])
+    try:
+        params = scenario_parameters(sc, 'edcc', mode='realtime')
+        params['passivation']['wait_for_subscribers'] = 1
+        params['device_driver'] = {
+            'port': port, 'auto_enable': True, 'rate_hz': 1.0 / sc.dt,
+            'pulses_per_rev': conv.pulses_per_rev, 'decoding': conv.decoding,
+            'transmission_ratio': conv.transmission_ratio,
+            'torque_constant': conv.torque_constant,
+            'amplifier_scale': conv.amplifier_scale, 'max_effort': conv.max_effort,
+            'velocity_cutoff_hz': sc.velocity_cutoff_hz}
+        pfile = write_params_file(tmp_path / 'params.yaml', params)
+        js, states = [], []
+        ros.node.create_subscription(
+            JointState, 'joint_states', lambda m: js.append(
+                (stamp_ns(m.header.stamp), m.position[0], m.velocity[0], m.effort[0])),
+            OBSERVER_QOS)
+        ros.node.create_subscription(
+            JointState, 'passivation/state',
+            lambda m: states.append((stamp_ns(m.header.stamp), list(m.position))), OBSERVER_QOS)
+        for name, module in (('virtual_environment', 'edcc_ros.nodes.virtual_environment'),
+                             ('passivation', 'edcc_ros.nodes.passivation'),
+                             ('driver', 'edcc_ros.nodes.device_driver')):
+            procs.start(name, ['-m', module, '--ros-args', '--params-file', str(pfile)])
+        wait_for(ros, lambda: len(states) > 200 and len(js) > 200, 60, 'the loop closed')
+        start_ns = states[-1][0]
+        released_ns = time.time_ns()
+        emu.send_signal(signal.SIGUSR1)               # let go of the lever
+        # 3 s of the pendulum's time is 3000 device samples, however loaded the machine:
+        # count them in the driver's diagnostics, from a report issued after the release.
+        wait_for(ros, lambda: diag.stamp_ns > released_ns, 10, 'diagnostics after release')
+        s0 = int(diag.last['samples'])
+        wait_for(ros, lambda: int(diag.last['samples']) >= s0 + 3000, 60, '3 s of motion')
+        for name in ('driver', 'passivation', 'virtual_environment', 'emulator'):
+            procs.procs[name].send_signal(signal.SIGINT)
+            assert procs.procs[name].wait(timeout=10) == 0, name
+    finally:
+        procs.stop_all()
+    for name in ('driver', 'passivation', 'virtual_environment'):
+        assert 'Traceback' not in procs.log(name), name
+    import numpy as np
+    rec = build_record([s for s in js if s[0] > start_ns], [s for s in states
+                                                            if s[0] > start_ns])
+    # Published positions are encoder positions: exact multiples of the resolution.
+    counts = np.array([s[1] for s in js]) / conv.resolution
+    assert len(counts) > 1000 and np.abs(counts - counts.round()).max() < 1e-6
+    # Published efforts are what the device applied: quantized i16 commands within the limit
+    # (the passivation's unquantized commands would fail this).
+    wire = np.array([s[3] for s in js]) / conv.full_scale_effort * 32767
+    assert np.abs(wire - wire.round()).max() < 1e-6
+    assert np.abs(wire).max() > 0 and np.abs([s[3] for s in js]).max() <= conv.max_effort
+    # The device's own record of every sample (the collector and the passivation may miss
+    # samples under load; the device cannot).
+    device = np.load(tmp_path / 'device.npz')
+    x, energy = device['position'], device['energy']
+    n = len(x)
+    inside = x > sc.surface
+    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1
+    print(f'end to end: device {n} samples, max penetration {x.max() - sc.surface:.4f} rad, '
+          f'{len(exits)} wall exits, energy there {np.round(energy[exits], 4)} J (min over '
+          f'the run {energy.min():.3g} J); passivation answered {rec.steps} samples; '
+          f'watchdog trips {diag.last["watchdog_trips"]}, late commands '
+          f'{diag.last["late_commands"]}')
+    assert n >= 3000 and x.max() > sc.surface
+    assert len(energy) == n and np.all(np.isfinite(energy))
