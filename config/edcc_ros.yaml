@@ -48,6 +48,7 @@ passivation:
     max_force: 0.0              # [N or N·m]; 0 no cap
     memory_resolution: 0.0      # [m or rad]
     memory_capacity: 1000000
+    command_delay: 0            # [samples] between a command and its effect (1 on hardware)
     wait_for_subscribers: 0
 device_driver:                  # real hardware (docs/device-driver.md); replaces sim_device
   ros__parameters:

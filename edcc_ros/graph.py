@@ -84,6 +84,7 @@ def scenario_parameters(scenario: Scenario, method: str, variant: str = 'dissipa
         'velocity_threshold': g.velocity_threshold,
         'max_force': g.max_force if math.isfinite(g.max_force) else 0.0,
         'memory_resolution': scenario.resolution,
+        'command_delay': scenario.command_delay,
     }
     return {'sim_device': device, 'virtual_environment': env, 'passivation': pas}
 

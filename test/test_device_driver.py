@@ -264,6 +264,8 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     try:
         params = scenario_parameters(sc, 'edcc', mode='realtime')
         params['passivation']['wait_for_subscribers'] = 1
+        # The driver sends a command at the device's next sample: one sample of delay.
+        params['passivation']['command_delay'] = 1
         params['device_driver'] = {
             'port': port, 'auto_enable': True, 'rate_hz': 1.0 / sc.dt,
             'pulses_per_rev': conv.pulses_per_rev, 'decoding': conv.decoding,

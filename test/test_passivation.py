@@ -162,3 +162,31 @@ def test_bad_guards_are_rejected(guards, match):
 def test_non_finite_input_raises_instead_of_returning_nan(args):
     with pytest.raises(ValueError, match='finite'):
         Passivator(DT).step(*args)
+
+
+def test_a_delay_aware_prediction_restores_passivity_across_a_transport_delay():
+    # One sample of transport delay (any real-time loop has one) makes the paper's one-step
+    # prediction late; predicting across the delay keeps every wall exit passive.
+    from edcc_ros.core.metrics import first_contact_span
+    from edcc_ros.core.simulation import simulate
+    sc = get_scenario('pendulum').with_(command_delay=1)
+    worst = {}
+    for compensate in (False, True):
+        env, dev = sc.make_environment(), sc.make_device()
+        pas = Passivator(sc.dt, 'edcc', guards=sc.guards, memory_resolution=sc.resolution,
+                         command_delay=1 if compensate else 0)
+        applied, energy, pen = 0.0, [], []
+        for _ in range(sc.steps):
+            y, v = dev.read()
+            applied = -dev.write(-pas.step(y, v, env.surface, env.force(y, v), applied))
+            energy.append(pas.energy)
+            pen.append(y - env.surface)
+        exits = [k for k in range(1, len(pen)) if pen[k] <= 0 < pen[k - 1]]
+        assert len(exits) >= 3
+        worst[compensate] = min(energy[k] for k in exits)
+    assert worst[False] < -1e-3  # 10 % of the 0.023 J the fall brings in
+    assert worst[True] > -1e-6
+    # simulate() gives the controller the scenario's delay.
+    tr = simulate(sc, 'edcc')
+    c, ex = first_contact_span(tr.position - tr.surface)
+    assert tr.energy[ex] > -1e-6

@@ -31,6 +31,12 @@ Guards (CONVENTIONS.md): eq. 10 divides by ``v * dt``. Below ``velocity_threshol
 damping is applied (the predicted energy change is tiny there anyway), and ``|f_d|`` is capped
 at ``max_force``. Each guard counts how often it engaged.
 
+Transport delay (an extension; the paper assumes none): with ``command_delay = d`` samples,
+the force computed at k acts over [k+d, k+d+1], and the d forces already sent act first. The
+prediction then runs d+1 samples ahead at constant velocity: ``e_pred = e + (d+1) de/dt dt``
+and ``E_pred = E + (f[k-d] + ... + f[k-1] + f_c) v dt``, and f_d is sized, as in eq. 10, for
+the one sample it acts on. ``d = 0`` is exactly the paper's eq. 8.
+
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
 """
@@ -83,12 +89,19 @@ class Passivator:
     __slots__ = ('dt', 'method', 'variant', 'guards', 'observer', 'memory', 'energy',
                  'reference_energy', 'predicted_energy', 'passivation_force', 'revisit',
                  'velocity_guard_count', 'force_guard_count', 'switch_limit_count',
-                 'passivation_count', 'steps', '_switch_pending', '_mode')
+                 'passivation_count', 'steps', '_switch_pending', '_mode', 'command_delay',
+                 '_in_flight', '_slot')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
-                 memory_capacity: int = 1_000_000) -> None:
+                 memory_capacity: int = 1_000_000, command_delay: int = 0) -> None:
         self.dt = positive('time step dt', dt)
+        if not 0 <= command_delay <= 100:
+            raise ValueError(f'command_delay must be 0..100 samples, got {command_delay!r}')
+        self.command_delay = int(command_delay)
+        # Forces sent but not yet acting (a ring buffer: no allocation per sample).
+        self._in_flight = [0.0] * self.command_delay
+        self._slot = 0
         self.guards = guards if guards is not None else Guards()
         self.observer = EnergyObserver()
         self.memory = ErrorEnergyMemory(memory_resolution, memory_capacity)
@@ -113,6 +126,9 @@ class Passivator:
         self.passivation_count = 0
         self.steps = 0
         self._switch_pending = False
+        for i in range(self.command_delay):
+            self._in_flight[i] = 0.0
+        self._slot = 0
 
     def set_method(self, method: str, variant: str | None = None) -> None:
         """Switch method (and variant) from the next sample on.
@@ -141,8 +157,8 @@ class Passivator:
         :param surface: the equilibrium x*[k] of the controller (wall surface) [m or rad]; the
             error is e = x* - x (eq. 2) and de/dt = -dx/dt.
         :param fc: the underlying controller's force f_c[k] [N or N·m].
-        :param applied_force_prev: the force f[k-1] actually applied over [k-1, k], after
-            saturation [N or N·m]; it feeds the observer (eq. 1).
+        :param applied_force_prev: the force actually applied over [k-1, k], after
+            saturation and delay [N or N·m]; it feeds the observer (eq. 1).
         :returns: f[k] = f_c[k] + f_d[k], the force to apply (the actuator applies -f).
         """
         if not (math.isfinite(velocity) and math.isfinite(surface) and math.isfinite(fc)):
@@ -154,8 +170,13 @@ class Passivator:
         memory = self.memory
         memory.record(error, energy)
         power_dt = velocity * dt
-        e_pred = error - power_dt
-        e_pred_energy = energy + fc * power_dt
+        delay = self.command_delay
+        if delay:
+            e_pred = error - (delay + 1) * power_dt
+            e_pred_energy = energy + (sum(self._in_flight) + fc) * power_dt
+        else:
+            e_pred = error - power_dt
+            e_pred_energy = energy + fc * power_dt
         mode = self._mode
         if mode == _TDPA:
             ref = 0.0
@@ -200,7 +221,11 @@ class Passivator:
         self.revisit = memory.last_revisit
         self.passivation_force = fd
         self.steps += 1
-        return fc + fd
+        f = fc + fd
+        if delay:
+            self._in_flight[self._slot] = f
+            self._slot = (self._slot + 1) % delay
+        return f
 
 
 _NONE, _TDPA, _EDCC, _EDCC_STRICT, _EDCC_PASSIVE = range(5)

@@ -75,9 +75,11 @@ def simulate(scenario: Scenario, method: str, variant: str = 'dissipative',
     env = scenario.make_environment()
     device = scenario.make_device()
     plant = device.plant
+    # The controller knows the device's transport delay and predicts across it.
     pas = Passivator(scenario.dt, method, variant,
                      guards if guards is not None else scenario.guards,
-                     memory_resolution=scenario.resolution)
+                     memory_resolution=scenario.resolution,
+                     command_delay=scenario.command_delay)
     cols = {name: np.zeros(n) for name in (
         'time', 'position', 'true_position', 'velocity', 'fc', 'force', 'applied_force',
         'passivation_force', 'energy', 'reference_energy')}

@@ -47,6 +47,8 @@ class PassivationNode(GraphNode):
         d('max_force', 0.0, 'cap on |f_d| [N or N·m]; 0 for no cap', low=0.0, high=1e9)
         d('memory_resolution', 0.0, 'EDCC memory key resolution [m or rad]; set it to the '
           'encoder resolution', read_only=True, low=0.0, high=1.0)
+        d('command_delay', 0, 'samples between a command and its effect at the device; the '
+          'prediction spans them (0: the paper\'s eq. 8)', read_only=True, low=0, high=100)
         d('memory_capacity', 1_000_000, 'hard bound on EDCC memory entries', read_only=True,
           low=1, high=100_000_000)
         d('wait_for_subscribers', 0, 'answer samples only once ~/state has this many matched '
@@ -57,7 +59,7 @@ class PassivationNode(GraphNode):
         self._wait_for: int = v['wait_for_subscribers']
         self.pas = Passivator(v['sample_period'], v['method'], v['variant'],
                               self._make_guards(v), v['memory_resolution'],
-                              v['memory_capacity'])
+                              v['memory_capacity'], v['command_delay'])
         self.joint_name: str = v['joint_name']
         self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'unmatched': 0}
         self.switches: list[tuple[int, str, str]] = []
