@@ -17,3 +17,10 @@ nodes:
     executable: passivation
     node: edcc_ros.nodes.passivation:PassivationNode
     role: passivation
+  # Replaces sim_device when the device is real hardware or the emulator
+  # (run_experiment --device emulator|serial, launch argument device:=driver).
+  - name: device_driver
+    executable: device_driver
+    node: edcc_ros.nodes.device_driver:DeviceDriver
+    role: device
+    hardware: true

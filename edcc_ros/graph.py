@@ -34,6 +34,7 @@ class GraphNodeSpec:
     executable: str
     node: str
     role: str
+    hardware: bool = False
 
     @property
     def module(self) -> str:
@@ -44,9 +45,25 @@ class GraphNodeSpec:
         return getattr(importlib.import_module(module), cls)
 
 
-def load_graph(path: Path | None = None) -> list[GraphNodeSpec]:
+def load_graph(path: Path | None = None, hardware: bool = False) -> list[GraphNodeSpec]:
+    """The graph's nodes, with the simulated device or (``hardware``) the device driver."""
     doc = yaml.safe_load((path or config_dir() / 'graph.yaml').read_text())
-    return [GraphNodeSpec(**n) for n in doc['nodes']]
+    specs = [GraphNodeSpec(**n) for n in doc['nodes']]
+    return [s for s in specs if s.role != 'device' or s.hardware == hardware]
+
+
+def driver_parameters(scenario: Scenario, port: str, auto_enable: bool) -> dict[str, Any]:
+    """device_driver parameters for the Section IV device of ``scenario`` on ``port``."""
+    from edcc_ros.core.device.conversion import conversion_for
+    resolution = scenario.resolution if scenario.resolution > 0 else 1e-6
+    limit = scenario.max_effort if math.isfinite(scenario.max_effort) else 10.0
+    conv = conversion_for(resolution, limit)
+    return {'port': port, 'auto_enable': auto_enable, 'rate_hz': 1.0 / scenario.dt,
+            'pulses_per_rev': conv.pulses_per_rev, 'decoding': conv.decoding,
+            'transmission_ratio': conv.transmission_ratio,
+            'torque_constant': conv.torque_constant,
+            'amplifier_scale': conv.amplifier_scale, 'max_effort': conv.max_effort,
+            'velocity_cutoff_hz': scenario.velocity_cutoff_hz}
 
 
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:

@@ -252,7 +252,7 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     samples).
     """
     from edcc_ros.core.records import build_record
-    from edcc_ros.graph import scenario_parameters, write_params_file
+    from edcc_ros.graph import driver_parameters, scenario_parameters, write_params_file
     from edcc_ros.nodes.common import OBSERVER_QOS, stamp_ns
     diag = Diagnostics(ros)
     sc = get_scenario('pendulum')
@@ -266,13 +266,7 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
         params['passivation']['wait_for_subscribers'] = 1
         # The driver sends a command at the device's next sample: one sample of delay.
         params['passivation']['command_delay'] = 1
-        params['device_driver'] = {
-            'port': port, 'auto_enable': True, 'rate_hz': 1.0 / sc.dt,
-            'pulses_per_rev': conv.pulses_per_rev, 'decoding': conv.decoding,
-            'transmission_ratio': conv.transmission_ratio,
-            'torque_constant': conv.torque_constant,
-            'amplifier_scale': conv.amplifier_scale, 'max_effort': conv.max_effort,
-            'velocity_cutoff_hz': sc.velocity_cutoff_hz}
+        params['device_driver'] = driver_parameters(sc, port, auto_enable=True)
         pfile = write_params_file(tmp_path / 'params.yaml', params)
         js, states = [], []
         ros.node.create_subscription(

@@ -150,3 +150,15 @@ def test_bad_messages_are_dropped_counted_and_never_crash(ros):
         for n in (pas, dev):
             ros.executor.remove_node(n)
             n.destroy_node()
+
+
+def test_run_experiment_drives_the_real_driver_against_the_emulator(tmp_path):
+    m = run_experiment(tmp_path, '--device', 'emulator', '--scenario', 'pendulum',
+                       '--method', 'edcc', '--duration', '1.0', timeout=120)
+    assert m['samples_published'] > 0
+    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
+    assert (tmp_path / 'device.npz').is_file()
+    log = (tmp_path / 'emulator.log').read_text()
+    received = int(re.search(r'received (\d+) commands', log)[1])
+    assert received > 500
+    assert 'Traceback' not in (tmp_path / 'device_driver.log').read_text()

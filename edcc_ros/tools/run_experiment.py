@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 import signal
@@ -29,8 +30,8 @@ from typing import Any, Sequence
 from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.graph import (default_parameters, load_graph, scenario_parameters,
-                            write_params_file)
+from edcc_ros.graph import (default_parameters, driver_parameters, load_graph,
+                            scenario_parameters, write_params_file)
 
 
 class Collector:
@@ -84,6 +85,19 @@ def _spawn(module: str, log: Path, ros_args: list[str]) -> 'subprocess.Popen[byt
                             stderr=subprocess.STDOUT)
 
 
+def _spawn_tool(module: str, log: Path, argv: list[str]) -> 'subprocess.Popen[bytes]':
+    return subprocess.Popen([sys.executable, '-m', module, *argv], env=_subprocess_env(),
+                            stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
+
+
+def _wait_for_path(path: Path, deadline: float) -> None:
+    """Poll for the emulator's pty link (a file appearing; no event to wait on)."""
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'{path} did not appear')
+        time.sleep(0.01)
+
+
 def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
                     procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
     """Until the observers subscribe to passivation/state and the loop's nodes to joint_states.
@@ -109,6 +123,13 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     for node, values in scenario_parameters(scenario, args.method, args.variant, args.mode,
                                             args.duration).items():
         params.setdefault(node, {}).update(values)
+    if args.device != 'sim':
+        port = str(args.out / 'device') if args.device == 'emulator' else args.port
+        params.setdefault('device_driver', {}).update(
+            driver_parameters(scenario, port, auto_enable=args.device == 'emulator'
+                              or args.enable))
+        # The driver sends each command at the device's next sample.
+        params['passivation']['command_delay'] = 1
     # Observers must be connected before the first sample: the collector (+ recorder).
     observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers
@@ -131,7 +152,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     params = build_parameters(args)
     params_file = write_params_file(out / 'params.yaml', params)
-    graph = load_graph()
+    hardware = args.device != 'sim'
+    graph = load_graph(hardware=hardware)
     rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
     collector = Collector(args.mode)
     executor = SingleThreadedExecutor()
@@ -154,19 +176,39 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             procs[spec.name] = _spawn(spec.module, out / f'{spec.name}.log',
                                       ['--params-file', str(params_file)])
 
+    emulator: subprocess.Popen[bytes] | None = None
+    released = math.inf
     try:
+        if args.device == 'emulator':
+            # Held still until the loop is closed, then released (SIGUSR1).
+            emulator = _spawn_tool('edcc_ros.tools.device_emulator', out / 'emulator.log', [
+                '--scenario', args.scenario, '--link', str(out / 'device'), '--hold',
+                '--record', str(out / 'device.npz')])
+            procs['emulator'] = emulator
+            _wait_for_path(out / 'device', deadline)
         if not args.no_bag:
             procs['recorder'] = _spawn('edcc_ros.nodes.recorder', out / 'recorder.log', [
                 '-p', f'output_dir:={out}', '-p', 'bag_name:=bag', '-p',
                 f'storage:={args.storage}'])
         for spec in ordered:
-            if spec.name == device:
+            if spec.name == device and not hardware:
                 _wait_for_graph(executor, collector.node, observers, deadline, procs)
             start(spec)
         last_report = t0
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-            if args.composed:
+            if hardware:
+                # Real time on the device's clock: release once the loop is closed, then run
+                # for the duration (the driver runs until stopped).
+                if released == math.inf and len(collector.states) > 100:
+                    released = time.monotonic()
+                    if emulator is not None:
+                        emulator.send_signal(signal.SIGUSR1)
+                done = time.monotonic() - released >= params['sim_device']['duration']
+                crashed = [n for n, p in procs.items() if p.poll() is not None]
+                if crashed:
+                    raise RuntimeError(f'{crashed} exited early; see {out}/<node>.log')
+            elif args.composed:
                 done = any(getattr(n, 'finished', False) for n in composed
                            if n.get_name() == device)
             else:
@@ -186,7 +228,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         # Drain: the last samples may still be in flight to the collector.
         drain_until = time.monotonic() + 2.0
         while ((len(collector.states) < steps or collector.timing.get('finished') != '1')
-               and time.monotonic() < drain_until):
+               and time.monotonic() < drain_until and not hardware):
             executor.spin_once(timeout_sec=0.02)
     finally:
         for p in procs.values():
@@ -233,6 +275,13 @@ def parser() -> argparse.ArgumentParser:
                     help='all nodes in this one process, on one executor')
     ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
                     help='override a node parameter (repeatable)')
+    ap.add_argument('--device', default='sim', choices=('sim', 'emulator', 'serial'),
+                    help='sim: the sim_device node; emulator: device_driver against the '
+                    'device emulator on a pty; serial: device_driver on --port (real time)')
+    ap.add_argument('--port', default='', help='serial port of the device (--device serial)')
+    ap.add_argument('--enable', action='store_true',
+                    help='--device serial: enable the motor at connection (else call '
+                    '~/enable yourself)')
     ap.add_argument('--no-bag', action='store_true', help='do not record a bag')
     ap.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'),
                     help='bag storage format')
@@ -245,6 +294,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.duration is not None and args.duration <= 0:
         raise SystemExit('error: --duration must be > 0')
+    if args.device == 'serial' and not args.port:
+        raise SystemExit('error: --device serial needs --port')
+    if args.device != 'sim' and args.mode != 'realtime':
+        print('note: a hardware device runs in real time; using --mode realtime',
+              file=sys.stderr)
+        args.mode = 'realtime'
+    if args.device != 'sim' and args.composed:
+        raise SystemExit('error: --composed runs the simulated device only')
     doc = run(args)
     from edcc_ros.tools.reproduce_paper import table
     print(table(doc['scenarios']))
