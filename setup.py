@@ -13,6 +13,7 @@ EXECUTABLES = {
     'passivation': 'edcc_ros.nodes.passivation:main',
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
     'run_experiment': 'edcc_ros.tools.run_experiment:main',
+    'bench_loop': 'edcc_ros.tools.bench_loop:main',
 }
 
 setup(

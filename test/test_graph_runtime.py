@@ -25,8 +25,11 @@ def test_switch_from_tdpa_to_edcc_mid_run_through_the_parameter_service(tmp_path
     cap = 5.0
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(tmp_path),
-         '--quiet', '--scenario', 'wall_800', '--method', 'tdpa', '--duration', '2.0',
-         '--param', f'passivation:max_force={cap}'], stdout=subprocess.PIPE,
+         '--quiet', '--scenario', 'wall_800', '--method', 'tdpa', '--duration', '10.0',
+         '--param', f'passivation:max_force={cap}',
+         # The loop runs >1000 samples/s: it must not start before this test's own
+         # subscriber (the second observer of passivation/state) is matched.
+         '--param', 'passivation:wait_for_subscribers=2'], stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
     seen = []
     ros.node.create_subscription(JointState, 'passivation/state',

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -44,6 +45,32 @@ def sample_qos(mode: str) -> QoSProfile:
 def observer_qos(mode: str) -> QoSProfile:
     """QoS for a subscriber that must see every sample without slowing the loop."""
     return LOCKSTEP_QOS if mode == 'lockstep' else OBSERVER_QOS
+
+
+#: Executors a process may spin its nodes on; chosen per process with ``EDCC_ROS_EXECUTOR``.
+EXECUTORS = ('single', 'events')
+DEFAULT_EXECUTOR = 'events'
+
+
+def executor_kind() -> str:
+    """The executor of this process: ``EDCC_ROS_EXECUTOR`` if set, else the default."""
+    kind = os.environ.get('EDCC_ROS_EXECUTOR', DEFAULT_EXECUTOR)
+    if kind not in EXECUTORS:
+        raise ValueError(f'EDCC_ROS_EXECUTOR must be one of {EXECUTORS}, got {kind!r}')
+    return kind
+
+
+def make_executor(kind: str | None = None) -> Any:
+    """A new executor of ``kind`` (default :func:`executor_kind`).
+
+    ``events`` is rclpy.experimental.EventsExecutor: its wait and dispatch run in C++, so a
+    message costs less Python per callback (docs/performance.md has the figures).
+    """
+    kind = kind or executor_kind()
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -132,7 +159,7 @@ class GraphNode(Node):
 
 def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event) -> None:
     """Spin ``nodes`` on one executor until ``stop`` is set, a node finishes, or shutdown."""
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     for n in nodes:
         executor.add_node(n)
     try:

@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
 from sensor_msgs.msg import JointState
 
 from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant, SimulatedDevice
@@ -76,6 +77,12 @@ class SimDevice(GraphNode):
         self._resend_timeout = v['resend_timeout']
         self._wait_for: int = v['wait_for_subscribers']
         self._started = False
+        # Real time: arrival latency of every command (arrival clock - its sample's stamp)
+        # [ns], in a buffer allocated once; the per-sample cost is one store.
+        self._latency = np.zeros(v['latency_samples'] if self.mode == 'realtime' else 0,
+                                 dtype=np.int64)
+        self._latency_n = 0
+        self._latency_file: str = v['latency_file']
         self._start_timer = self.create_timer(0.01, self._try_start)
 
     def _try_start(self) -> None:
@@ -134,6 +141,10 @@ class SimDevice(GraphNode):
           '[m or rad], as the offline simulation does', read_only=True, low=0.0, high=1e9)
         d('wait_for_subscribers', 0, 'start only once joint_states has this many matched '
           'subscribers (so observers miss nothing)', read_only=True, low=0, high=100)
+        d('latency_samples', 300_000, 'real time: command arrival latencies kept (the first '
+          'ones); the buffer is allocated at start', read_only=True, low=0, high=100_000_000)
+        d('latency_file', '', 'real time: write the arrival latencies [ns] here (.npy) at '
+          'the end; empty for none', read_only=True)
         d('resend_timeout', 0.2, 'lockstep: re-publish a sample unanswered this long [s]',
           low=0.001, high=60.0)
 
@@ -200,11 +211,16 @@ class SimDevice(GraphNode):
         return float(msg.effort[0])
 
     def _on_command(self, msg: JointState) -> None:
+        arrival = time.time_ns()
         effort = self._valid_command(msg)
         if effort is None:
             return
         ns = stamp_ns(msg.header.stamp)
         if self.mode == 'realtime':
+            i = self._latency_n
+            if i < len(self._latency):
+                self._latency[i] = arrival - ns
+                self._latency_n = i + 1
             with self._lock:
                 self._latest_cmd = (ns, effort)
             return
@@ -264,16 +280,24 @@ class SimDevice(GraphNode):
             self.finished = True
 
     # -- reporting ---------------------------------------------------------------------
-    def timing(self) -> dict[str, int]:
-        return {'finished': int(self.finished), 'samples': self.k, 'late_commands': self.late,
-                'missing_commands': self.missing, 'bad_commands': self.bad_commands,
-                'saturation': self.device.saturation_count, 'diverged': int(self.diverged)}
+    def timing(self, final: bool = False) -> dict[str, int | float]:
+        """Counters; at the end (``final``) also the command arrival latency quantiles."""
+        t: dict[str, int | float] = {
+            'finished': int(self.finished), 'samples': self.k, 'late_commands': self.late,
+            'missing_commands': self.missing, 'bad_commands': self.bad_commands,
+            'saturation': self.device.saturation_count, 'diverged': int(self.diverged),
+            'latency_count': self._latency_n}
+        if final and self._latency_n:
+            lat = self._latency[:self._latency_n] * 1e-3
+            for name, q in (('p50', 50.0), ('p99', 99.0), ('p999', 99.9), ('max', 100.0)):
+                t[f'latency_{name}_us'] = round(float(np.percentile(lat, q)), 1)
+        return t
 
-    def _publish_timing(self) -> None:
+    def _publish_timing(self, final: bool = False) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         st = DiagnosticStatus(name='sim_device: timing', hardware_id='sim_device')
-        t = self.timing()
+        t = self.timing(final)
         st.level = DiagnosticStatus.OK if t['late_commands'] == 0 else DiagnosticStatus.WARN
         st.message = f'{t["late_commands"]} late, {t["missing_commands"]} missing'
         st.values = [KeyValue(key=k, value=str(v)) for k, v in t.items()]
@@ -284,8 +308,10 @@ class SimDevice(GraphNode):
         self.finished = True
         if self._thread is not None:
             self._thread.join(timeout=1.0)
-        self._publish_timing()
-        t = self.timing()
+        if self._latency_file:
+            np.save(self._latency_file, self._latency[:self._latency_n])
+        self._publish_timing(final=True)
+        t = self.timing(final=True)
         self.get_logger().info('finished: ' + ', '.join(f'{k}={v}' for k, v in t.items()))
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -42,6 +43,8 @@ class Collector:
         self.node = Node('experiment_collector')
         self.joint_states: list[tuple[int, float, float, float]] = []
         self.states: list[tuple[int, list[float]]] = []
+        #: time.monotonic_ns() at each state's arrival: the loop's rate, without start-up.
+        self.arrivals: list[int] = []
         self.timing: dict[str, str] = {}
         self.last_ns = -1
         self.event = threading.Event()
@@ -54,6 +57,7 @@ class Collector:
         def on_state(msg: Any) -> None:
             ns = stamp_ns(msg.header.stamp)
             self.states.append((ns, list(msg.position)))
+            self.arrivals.append(time.monotonic_ns())
             self.last_ns = ns
 
         def on_timing(msg: Any) -> None:
@@ -64,6 +68,23 @@ class Collector:
         self.node.create_subscription(JointState, 'passivation/state', on_state, qos)
         self.node.create_subscription(DiagnosticArray, 'sim_device/timing', on_timing,
                                       DIAGNOSTICS_QOS)
+
+    def steps_per_s(self) -> float:
+        """Samples per second through the loop, over all but the first tenth of the run."""
+        t = self.arrivals
+        first = len(t) // 10
+        if len(t) - first < 2 or t[-1] == t[first]:
+            return float('nan')
+        return (len(t) - 1 - first) * 1e9 / (t[-1] - t[first])
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (Linux /proc), NaN if gone."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _subprocess_env() -> dict[str, str]:
@@ -95,7 +116,7 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from edcc_ros.nodes.common import executor_kind, make_executor
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -104,7 +125,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     graph = load_graph()
     rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
     collector = Collector(args.mode)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(collector.node)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     composed: list[Any] = []
@@ -125,8 +146,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     stdout=open(out / f'{spec.name}.log', 'wb'), stderr=subprocess.STDOUT)
         device = next(s.name for s in graph if s.role == 'device')
         last_report = t0
+        pids = {name: p.pid for name, p in procs.items()}
+        pids['runner'] = os.getpid()
+        cpu_start: dict[str, float] = {}
+        cpu_last: dict[str, float] = {}
+        cpu_t0 = cpu_at = 0.0
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+            if collector.arrivals and time.monotonic() - cpu_at > 0.25:
+                # CPU use from the first closed-loop sample to the last reading while every
+                # process was still alive (the device exits at the end).
+                now_cpu = {name: cpu_seconds(pid) for name, pid in pids.items()}
+                if not cpu_start:
+                    cpu_t0, cpu_start = time.monotonic(), now_cpu
+                elif all(math.isfinite(v) for v in now_cpu.values()):
+                    cpu_at, cpu_last = time.monotonic(), now_cpu
             if args.composed:
                 done = any(getattr(n, 'finished', False) for n in composed
                            if n.get_name() == device)
@@ -172,6 +206,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     metrics['mode'] = args.mode
     metrics['samples_published'] = len(collector.joint_states)
     metrics['timing'] = collector.timing
+    metrics['steps_per_s'] = collector.steps_per_s()
+    metrics['cpu_percent'] = {
+        name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
+               if cpu_last else math.nan) for name in pids}
+    metrics['executor'] = executor_kind()
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     record.save(out / 'record.npz')

@@ -1,0 +1,270 @@
+"""Benchmark of the closed loop on this machine; writes one JSON file (a benchmark, not a test).
+
+In one run (about 2.5 minutes; ``--smoke``: a few hundred steps, seconds):
+
+* ``ring_floor_steps_per_s``: three relay processes with the graph's hops, messages, QoS and
+  executor, doing no work (:mod:`edcc_ros.tools.bench_relay`), and the same collector;
+* ``lockstep_steps_per_s``: the real graph in lockstep, one process per node, and
+  ``lockstep_ratio_to_floor``; ``composed_steps_per_s``: all nodes in one process;
+* ``realtime``: 1 kHz and 2 kHz for ``--realtime-duration`` s each (the prolonged hand
+  interaction), one process per node: ``late_ratio``, command arrival latency at the device
+  (p50/p99/p999/max, from the joint-state stamp to the command's arrival), CPU per process;
+* ``core_step_us``: one ``Passivator.step`` of edcc, tdpa and none in the core alone, replaying
+  the inputs of the 30 s prolonged interaction; ``edcc_memory`` after that interaction;
+* ``machine``: cores, load, Python, rclpy, RMW, executor, Fast DDS profile.
+
+Usage::
+
+    bench_loop --out bench.json [--smoke]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any, Sequence
+
+ROOT = Path(__file__).resolve().parents[2]
+METHOD_ORDER = ('edcc', 'tdpa', 'none')
+
+
+def machine_facts() -> dict[str, Any]:
+    from importlib import metadata
+
+    from edcc_ros.nodes.common import executor_kind
+
+    def version(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return 'unknown'
+    cpu_model = ''
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                cpu_model = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        'cores': os.cpu_count(), 'cpu_model': cpu_model, 'kernel': platform.release(),
+        'python': platform.python_version(), 'rclpy': version('ros-jazzy-rclpy'),
+        'rmw': os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'),
+        'rmw_fastrtps_cpp': version('ros-rmw-fastrtps-cpp'), 'fastdds': version('ros-fastrtps'),
+        'executor': executor_kind(),
+        'fastdds_profile': os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', ''),
+        'load_average_1_5_15': list(os.getloadavg()),
+    }
+
+
+# -- the middleware floor ------------------------------------------------------------------
+def ring_floor(steps: int, timeout: float) -> dict[str, Any]:
+    """Steps/s of the no-work relay, measured by the same collector as the graph's runs."""
+    import rclpy
+
+    from edcc_ros.nodes.common import make_executor
+    from edcc_ros.tools.run_experiment import _subprocess_env, Collector
+
+    rclpy.init(args=[])
+    collector = Collector('lockstep')
+    executor = make_executor()
+    executor.add_node(collector.node)
+    procs = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for role in ('env', 'pas', 'dev'):
+                procs.append(subprocess.Popen(
+                    [sys.executable, '-m', 'edcc_ros.tools.bench_relay', role, str(steps)],
+                    env=_subprocess_env(), stdout=open(Path(tmp) / f'{role}.log', 'wb'),
+                    stderr=subprocess.STDOUT))
+            deadline = time.monotonic() + timeout
+            while procs[-1].poll() is None:
+                executor.spin_once(timeout_sec=0.05)
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f'ring floor did not finish within {timeout} s')
+            drain = time.monotonic() + 1.0
+            while len(collector.states) < steps and time.monotonic() < drain:
+                executor.spin_once(timeout_sec=0.02)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(2)
+        for p in procs:
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        collector.node.destroy_node()
+        rclpy.try_shutdown()
+    return {'steps_per_s': collector.steps_per_s(), 'samples': len(collector.states)}
+
+
+# -- the real graph -------------------------------------------------------------------------
+def run_graph(out: Path, args: Sequence[str], timeout: float) -> dict[str, Any]:
+    """scripts/run_experiment in a process of its own; its metrics entry."""
+    cmd = [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(out),
+           '--quiet', '--timeout', str(timeout), *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 30)
+    if proc.returncode != 0:
+        raise RuntimeError(f'run_experiment failed ({proc.returncode}):\n{proc.stderr[-3000:]}')
+    doc = json.loads((out / 'metrics.json').read_text())
+    (_, by_method), = doc['scenarios'].items()
+    (_, metrics), = by_method.items()
+    return dict(metrics)
+
+
+def lockstep(out: Path, duration: float, composed: bool, timeout: float) -> dict[str, Any]:
+    """The graph in lockstep on a soft wall that neither diverges nor ends early."""
+    args = ['--scenario', 'wall_800', '--method', 'edcc', '--duration', str(duration)]
+    m = run_graph(out, args + (['--composed'] if composed else []), timeout)
+    return {'steps_per_s': m['steps_per_s'], 'samples': m['steps'],
+            'cpu_percent': m['cpu_percent'], 'late_commands': int(m['timing']['late_commands'])}
+
+
+def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
+             extra: Sequence[str] = ()) -> dict[str, Any]:
+    """The prolonged hand interaction in real time at ``rate_hz``; late ratio and latency."""
+    import numpy as np
+
+    lat_file = out / 'latency_ns.npy'
+    args = ['--scenario', 'prolonged', '--method', 'edcc', '--mode', 'realtime',
+            '--duration', str(duration), '--param', f'sim_device:rate_hz={rate_hz}',
+            '--param', f'passivation:sample_period={1.0 / rate_hz!r}',
+            '--param', f'sim_device:latency_file={lat_file}', *extra]
+    m = run_graph(out, args, timeout)
+    t = m['timing']
+    samples = int(t['samples'])
+    late = int(t['late_commands']) + int(t['missing_commands'])
+    lat = np.load(lat_file) * 1e-3 if lat_file.is_file() else np.zeros(0)
+    q = {name: (float(np.percentile(lat, p)) if len(lat) else math.nan)
+         for name, p in (('p50', 50), ('p99', 99), ('p999', 99.9), ('max', 100))}
+    return {
+        'rate_hz': rate_hz, 'duration_s': duration, 'samples': samples,
+        'late_commands': int(t['late_commands']), 'missing_commands': int(t['missing_commands']),
+        'late_ratio': late / samples if samples else math.nan,
+        'latency_us': q, 'latency_count': int(len(lat)),
+        'commands_within_period': (float(np.mean(lat < 1e6 / rate_hz)) if len(lat)
+                                   else math.nan),
+        'cpu_percent': m['cpu_percent'], 'collected_states': m['steps'],
+    }
+
+
+# -- the core alone ---------------------------------------------------------------------------
+def core(repeats: int) -> dict[str, Any]:
+    """Per-step cost of the passivator replaying the prolonged interaction, and its memory."""
+    from edcc_ros.core.passivation import Passivator
+    from edcc_ros.core.scenarios import get_scenario
+    from edcc_ros.core.simulation import simulate
+
+    sc = get_scenario('prolonged')
+    tr = simulate(sc, 'edcc')
+    applied_prev = [0.0] + tr.applied_force[:-1].tolist()
+    inputs = list(zip(tr.position.tolist(), tr.velocity.tolist(), tr.fc.tolist(),
+                      applied_prev))
+    surface = sc.surface
+    result: dict[str, Any] = {'core_step_us': {}, 'replayed_steps': len(inputs)}
+    for method in METHOD_ORDER:
+        best = math.inf
+        for _ in range(repeats):
+            pas = Passivator(sc.dt, method, guards=sc.guards, memory_resolution=sc.resolution)
+            step = pas.step
+            t0 = time.perf_counter()
+            for y, v, fc, a in inputs:
+                step(y, v, surface, fc, a)
+            best = min(best, (time.perf_counter() - t0) / len(inputs) * 1e6)
+        result['core_step_us'][method] = best
+        if method == 'edcc':
+            mem = pas.memory
+            keys, _ = mem.points()
+            lists = (mem._up_keys, mem._up_energy, mem._down_keys, mem._down_energy)
+            result['edcc_memory'] = {
+                'entries': mem.entries, 'bytes': mem.nbytes,
+                'bytes_measured': sum(sys.getsizeof(lst) + 24 * len(lst) for lst in lists),
+                'resolution': mem.resolution, 'capacity': mem.capacity,
+                'error_range': [min(keys), max(keys)],
+                'bound_entries': int(2 * (max(keys) - min(keys)) / mem.resolution + 1)
+                if mem.resolution > 0 else None,
+                'dropped': mem.dropped, 'interaction_s': len(inputs) * sc.dt,
+            }
+    return result
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def bench(args: argparse.Namespace) -> dict[str, Any]:
+    smoke = args.smoke
+    n = 300 if smoke else args.lockstep_steps
+    rt_duration = 0.3 if smoke else args.realtime_duration
+    timeout = 120.0 if smoke else 300.0
+    doc: dict[str, Any] = {'command': ' '.join(['scripts/bench_loop', *args.argv]),
+                           'smoke': smoke, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z')}
+    doc['machine'] = machine_facts()
+    extra = list(args.realtime_param or [])
+    with tempfile.TemporaryDirectory(prefix='bench_loop_') as tmp:
+        work = Path(tmp)
+        floor = ring_floor(n, timeout)
+        doc['ring_floor_steps_per_s'] = floor['steps_per_s']
+        ls = lockstep(work / 'lockstep', n / 1000.0, False, timeout)
+        doc['lockstep_steps_per_s'] = ls['steps_per_s']
+        doc['lockstep_ratio_to_floor'] = ls['steps_per_s'] / floor['steps_per_s']
+        doc['lockstep_cpu_percent'] = ls['cpu_percent']
+        comp = lockstep(work / 'composed', n / 1000.0, True, timeout)
+        doc['composed_steps_per_s'] = comp['steps_per_s']
+        doc['realtime'] = {}
+        for rate in (1000.0, 2000.0):
+            key = f'{int(rate)}hz'
+            doc['realtime'][key] = realtime(work / key, rate, rt_duration, timeout, extra)
+    doc.update(core(1 if smoke else 5))
+    doc['machine']['load_average_after'] = list(os.getloadavg())
+    doc['finished'] = time.strftime('%Y-%m-%dT%H:%M:%S%z')
+    return doc
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='bench_loop', description=__doc__.splitlines()[0])
+    ap.add_argument('--out', type=Path, required=True, help='JSON file to write')
+    ap.add_argument('--smoke', action='store_true', help='a few hundred steps: fields only')
+    ap.add_argument('--lockstep-steps', type=int, default=10000,
+                    help='samples of each lockstep run (default 10000)')
+    ap.add_argument('--realtime-duration', type=float, default=30.0,
+                    help='seconds of each real-time run (default 30)')
+    ap.add_argument('--realtime-param', action='append', metavar='NODE:NAME=VALUE',
+                    help='extra run_experiment --param for the real-time runs (repeatable)')
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    args.argv = argv
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    doc = bench(args)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
+    rt = doc['realtime']
+    print(f'ring floor {doc["ring_floor_steps_per_s"]:.0f} steps/s, lockstep '
+          f'{doc["lockstep_steps_per_s"]:.0f} (ratio {doc["lockstep_ratio_to_floor"]:.2f}), '
+          f'composed {doc["composed_steps_per_s"]:.0f}')
+    for key, r in rt.items():
+        print(f'real time {key}: late_ratio {r["late_ratio"]:.4f}, latency p50 '
+              f'{r["latency_us"]["p50"]:.0f} us, p99 {r["latency_us"]["p99"]:.0f} us, '
+              f'max {r["latency_us"]["max"]:.0f} us')
+    print(f'core step us: {doc["core_step_us"]}; memory {doc["edcc_memory"]["entries"]} '
+          f'entries, {doc["edcc_memory"]["bytes"]} B')
+    print(f'wrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

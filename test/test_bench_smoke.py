@@ -1,0 +1,46 @@
+"""bench_loop --smoke writes every field of issue 5, each finite (figures are not checked)."""
+
+import json
+import math
+import subprocess
+import sys
+
+from graph_helpers import ROOT
+
+TOP = ('ring_floor_steps_per_s', 'lockstep_steps_per_s', 'lockstep_ratio_to_floor',
+       'composed_steps_per_s')
+MACHINE = ('cores', 'python', 'rclpy', 'rmw', 'executor')
+
+
+def _finite(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def test_bench_loop_smoke_writes_every_field_finite(tmp_path):
+    out = tmp_path / 'bench.json'
+    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'bench_loop'), '--out',
+                           str(out), '--smoke'], capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'Traceback' not in proc.stderr, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc['smoke'] is True
+    for key in TOP:
+        assert _finite(doc[key]) and doc[key] > 0, key
+    for key in MACHINE:
+        assert doc['machine'][key] not in (None, '', 'unknown'), key
+    for rate in ('1000hz', '2000hz'):
+        rt = doc['realtime'][rate]
+        assert _finite(rt['late_ratio']) and 0 <= rt['late_ratio'] <= 1, rate
+        assert rt['samples'] > 0 and rt['latency_count'] > 0, rate
+        for q in ('p50', 'p99', 'p999', 'max'):
+            assert _finite(rt['latency_us'][q]) and rt['latency_us'][q] > 0, (rate, q)
+        assert rt['latency_us']['p50'] <= rt['latency_us']['max']
+        # One CPU figure per process: the three nodes and the runner (collector).
+        assert {'sim_device', 'virtual_environment', 'passivation', 'runner'} <= set(
+            rt['cpu_percent']), rt['cpu_percent']
+        assert all(_finite(v) and v >= 0 for v in rt['cpu_percent'].values()), rt
+    for method in ('edcc', 'tdpa', 'none'):
+        assert _finite(doc['core_step_us'][method]) and doc['core_step_us'][method] > 0
+    mem = doc['edcc_memory']
+    assert mem['entries'] >= 1 and mem['bytes'] > 0 and mem['interaction_s'] == 30.0
+    assert mem['entries'] <= min(mem['capacity'], mem['bound_entries'])
