@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -170,12 +171,48 @@ def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event) -> None:
         executor.shutdown(timeout_sec=0.5)
 
 
+def realtime_priority() -> int:
+    """``EDCC_ROS_RT_PRIORITY``: SCHED_FIFO priority (1-99) of a node process; 0 is off."""
+    raw = os.environ.get('EDCC_ROS_RT_PRIORITY', '0')
+    try:
+        prio = int(raw)
+    except ValueError:
+        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be an integer 0-99, got {raw!r}') from None
+    if not 0 <= prio <= 99:
+        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be 0-99, got {prio}')
+    return prio
+
+
+def apply_realtime_priority() -> int:
+    """Put this process under SCHED_FIFO if ``EDCC_ROS_RT_PRIORITY`` asks for it.
+
+    Called before ``rclpy.init``, so every thread created afterwards (the device loop, the
+    executor, the DDS receive threads) inherits the policy: a sample is not queued behind
+    other processes' work. Needs root or an rtprio limit; without it the node runs at normal
+    priority and says so. :returns: the priority in force (0 if none).
+    """
+    prio = realtime_priority()
+    if prio and hasattr(os, 'sched_setscheduler'):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as exc:
+            print(f'warning: SCHED_FIFO {prio} refused ({exc}); normal priority',
+                  file=sys.stderr)
+            return 0
+    return prio
+
+
 def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None) -> int:
     """The ``main()`` of every executable: init, spin, and on SIGINT/SIGTERM or the end of the
     run call each node's ``on_shutdown`` *before* the context goes down (so a last zero
     command can still be published), then destroy and shut down. Exit code 0, no traceback.
     """
     # rclpy's own handlers would shut the context down before we could publish zero torque.
+    try:
+        apply_realtime_priority()
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -189,6 +226,10 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     try:
         for factory in factories:
             nodes.append(factory())
+        if os.environ.get('EDCC_ROS_GC_FREEZE', '1') == '1':
+            # Everything built so far lives as long as the process: keep it out of the cyclic
+            # collector's scans, so a collection costs only what the samples allocate.
+            gc.freeze()
         spin_nodes(nodes, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

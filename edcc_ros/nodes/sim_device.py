@@ -82,6 +82,9 @@ class SimDevice(GraphNode):
         self._latency = np.zeros(v['latency_samples'] if self.mode == 'realtime' else 0,
                                  dtype=np.int64)
         self._latency_n = 0
+        # How late the loop woke for each tick [ns] (its own scheduling jitter).
+        self._wake = np.zeros(len(self._latency), dtype=np.int64)
+        self._wake_n = 0
         self._latency_file: str = v['latency_file']
         self._start_timer = self.create_timer(0.01, self._try_start)
 
@@ -145,6 +148,8 @@ class SimDevice(GraphNode):
           'ones); the buffer is allocated at start', read_only=True, low=0, high=100_000_000)
         d('latency_file', '', 'real time: write the arrival latencies [ns] here (.npy) at '
           'the end; empty for none', read_only=True)
+        d('spin_margin_us', 0.0, 'real time: sleep until this long before each deadline, then '
+          'poll the clock [us]; 0 sleeps to the deadline', read_only=True, low=0.0, high=1e5)
         d('resend_timeout', 0.2, 'lockstep: re-publish a sample unanswered this long [s]',
           low=0.001, high=60.0)
 
@@ -239,6 +244,9 @@ class SimDevice(GraphNode):
 
     def _realtime_loop(self) -> None:
         period_ns = int(round(self.dt * 1e9))
+        margin_ns = int(self._params.values['spin_margin_us'] * 1000)
+        wake = self._wake
+        n_wake = 0
         next_tick = time.monotonic_ns()
         waiting = -1
         connected = False
@@ -271,10 +279,19 @@ class SimDevice(GraphNode):
                 next_tick += period_ns
                 delay = next_tick - time.monotonic_ns()
                 if delay > 0:
-                    time.sleep(delay * 1e-9)
+                    if delay > margin_ns:
+                        time.sleep((delay - margin_ns) * 1e-9)
+                    while time.monotonic_ns() < next_tick:
+                        time.sleep(0)  # spin the margin, letting the executor take the GIL
+                    woke = time.monotonic_ns() - next_tick
                 else:
                     # Overrun: no catch-up burst, start the next sample now.
+                    woke = -delay
                     next_tick = time.monotonic_ns()
+                if n_wake < len(wake):
+                    wake[n_wake] = woke
+                    n_wake += 1
+                    self._wake_n = n_wake
         except Exception as exc:  # noqa: BLE001 - the loop must end safely, with a reason
             self.get_logger().error(f'real-time loop stopped: {exc}')
             self.finished = True
@@ -291,6 +308,10 @@ class SimDevice(GraphNode):
             lat = self._latency[:self._latency_n] * 1e-3
             for name, q in (('p50', 50.0), ('p99', 99.0), ('p999', 99.9), ('max', 100.0)):
                 t[f'latency_{name}_us'] = round(float(np.percentile(lat, q)), 1)
+        if final and self._wake_n:
+            woke = self._wake[:self._wake_n] * 1e-3
+            for name, q in (('p50', 50.0), ('p99', 99.0), ('max', 100.0)):
+                t[f'wake_late_{name}_us'] = round(float(np.percentile(woke, q)), 1)
         return t
 
     def _publish_timing(self, final: bool = False) -> None:

@@ -66,15 +66,22 @@ def machine_facts() -> dict[str, Any]:
 
 
 # -- the middleware floor ------------------------------------------------------------------
-def ring_floor(steps: int, timeout: float) -> dict[str, Any]:
-    """Steps/s of the no-work relay, measured by the same collector as the graph's runs."""
+def ring_floor(steps: int, timeout: float, best_effort: bool = False) -> dict[str, Any]:
+    """Steps/s of the no-work relay, measured by the same collector as the graph's runs.
+
+    ``best_effort``: the real-time QoS instead of the lockstep one (for the QoS comparison).
+    """
     import rclpy
 
     from edcc_ros.nodes.common import make_executor
-    from edcc_ros.tools.run_experiment import _subprocess_env, Collector
+    from edcc_ros.tools.run_experiment import _subprocess_env, Collector, use_fastdds_profile
 
+    use_fastdds_profile()
     rclpy.init(args=[])
-    collector = Collector('lockstep')
+    collector = Collector('realtime' if best_effort else 'lockstep')
+    child_env = _subprocess_env()
+    if best_effort:
+        child_env['EDCC_BENCH_QOS'] = 'best_effort'
     executor = make_executor()
     executor.add_node(collector.node)
     procs = []
@@ -83,7 +90,7 @@ def ring_floor(steps: int, timeout: float) -> dict[str, Any]:
             for role in ('env', 'pas', 'dev'):
                 procs.append(subprocess.Popen(
                     [sys.executable, '-m', 'edcc_ros.tools.bench_relay', role, str(steps)],
-                    env=_subprocess_env(), stdout=open(Path(tmp) / f'{role}.log', 'wb'),
+                    env=child_env, stdout=open(Path(tmp) / f'{role}.log', 'wb'),
                     stderr=subprocess.STDOUT))
             deadline = time.monotonic() + timeout
             while procs[-1].poll() is None:
@@ -109,11 +116,13 @@ def ring_floor(steps: int, timeout: float) -> dict[str, Any]:
 
 
 # -- the real graph -------------------------------------------------------------------------
-def run_graph(out: Path, args: Sequence[str], timeout: float) -> dict[str, Any]:
-    """scripts/run_experiment in a process of its own; its metrics entry."""
+def run_graph(out: Path, args: Sequence[str], timeout: float,
+              env: dict[str, str] | None = None) -> dict[str, Any]:
+    """scripts/run_experiment in a process of its own (``env``: extra variables)."""
     cmd = [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(out),
            '--quiet', '--timeout', str(timeout), *args]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 30)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 30,
+                          env={**os.environ, **(env or {})})
     if proc.returncode != 0:
         raise RuntimeError(f'run_experiment failed ({proc.returncode}):\n{proc.stderr[-3000:]}')
     doc = json.loads((out / 'metrics.json').read_text())
@@ -131,16 +140,46 @@ def lockstep(out: Path, duration: float, composed: bool, timeout: float) -> dict
 
 
 def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
-             extra: Sequence[str] = ()) -> dict[str, Any]:
-    """The prolonged hand interaction in real time at ``rate_hz``; late ratio and latency."""
+             extra: Sequence[str] = (), env: dict[str, str] | None = None,
+             recorder: bool = False) -> dict[str, Any]:
+    """The prolonged hand interaction in real time at ``rate_hz``; late ratio and latency.
+
+    ``recorder``: a recorder node (edcc_ros/nodes/recorder.py) runs beside the graph, at
+    normal priority, and the graph waits for its subscriptions too.
+    """
     import numpy as np
 
+    from edcc_ros.tools.run_experiment import _subprocess_env, cpu_seconds
+
+    out.mkdir(parents=True, exist_ok=True)
     lat_file = out / 'latency_ns.npy'
+    rec_proc = None
+    if recorder:
+        rec_proc = subprocess.Popen(
+            [sys.executable, '-m', 'edcc_ros.nodes.recorder', '--ros-args', '-p',
+             f'output_dir:={out}', '-p', 'bag_name:=bench'], env=_subprocess_env(),
+            stdout=open(out / 'recorder.log', 'wb'), stderr=subprocess.STDOUT)
+        extra = [*extra, '--param', 'sim_device:wait_for_subscribers=4',
+                 '--param', 'passivation:wait_for_subscribers=2']
+        rec_cpu0, rec_t0 = cpu_seconds(rec_proc.pid), time.monotonic()
     args = ['--scenario', 'prolonged', '--method', 'edcc', '--mode', 'realtime',
             '--duration', str(duration), '--param', f'sim_device:rate_hz={rate_hz}',
             '--param', f'passivation:sample_period={1.0 / rate_hz!r}',
             '--param', f'sim_device:latency_file={lat_file}', *extra]
-    m = run_graph(out, args, timeout)
+    try:
+        m = run_graph(out, args, timeout, env)
+    finally:
+        if rec_proc is not None:
+            rec_cpu = 100 * (cpu_seconds(rec_proc.pid) - rec_cpu0) / (time.monotonic() - rec_t0)
+            rec_proc.send_signal(2)
+            try:
+                rec_proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                rec_proc.kill()
+                rec_proc.wait()
+    if rec_proc is not None:
+        # Over the whole run, start-up included (the graph's own figures start at sample 0).
+        m['cpu_percent']['recorder'] = rec_cpu
     t = m['timing']
     samples = int(t['samples'])
     late = int(t['late_commands']) + int(t['missing_commands'])
@@ -155,7 +194,34 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
         'commands_within_period': (float(np.mean(lat < 1e6 / rate_hz)) if len(lat)
                                    else math.nan),
         'cpu_percent': m['cpu_percent'], 'collected_states': m['steps'],
+        # How late the device loop itself woke for its ticks (scheduling jitter).
+        'wake_late_us': {q: float(t.get(f'wake_late_{q}_us', 'nan'))
+                         for q in ('p50', 'p99', 'max')},
     }
+
+
+def message_costs(n: int) -> dict[str, Any]:
+    """rclpy (de)serialization of the graph's two message shapes [us per message]."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from edcc_ros.core.records import STATE_FIELDS
+
+    sample = JointState(name=['joint'], position=[0.1], velocity=[0.2], effort=[0.3])
+    state = JointState(name=list(STATE_FIELDS), position=[0.0] * len(STATE_FIELDS))
+    result: dict[str, Any] = {}
+    for key, msg in (('joint_state', sample), ('passivation_state', state)):
+        raw = serialize_message(msg)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            serialize_message(msg)
+        t1 = time.perf_counter()
+        for _ in range(n):
+            deserialize_message(raw, JointState)
+        t2 = time.perf_counter()
+        result[key] = {'cdr_bytes': len(raw), 'serialize_us': (t1 - t0) / n * 1e6,
+                       'deserialize_us': (t2 - t1) / n * 1e6}
+    return result
 
 
 # -- the core alone ---------------------------------------------------------------------------
@@ -203,14 +269,22 @@ def _finite(x: Any) -> bool:
 
 
 def bench(args: argparse.Namespace) -> dict[str, Any]:
+    from edcc_ros.tools.run_experiment import use_fastdds_profile
+
     smoke = args.smoke
     n = 300 if smoke else args.lockstep_steps
     rt_duration = 0.3 if smoke else args.realtime_duration
     timeout = 120.0 if smoke else 300.0
+    use_fastdds_profile()
     doc: dict[str, Any] = {'command': ' '.join(['scripts/bench_loop', *args.argv]),
                            'smoke': smoke, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z')}
     doc['machine'] = machine_facts()
-    extra = list(args.realtime_param or [])
+    doc['machine']['recorder'] = _recorder_available()
+    extra = [x for p in (args.realtime_param or []) for x in ('--param', p)]
+    recorder = doc['machine']['recorder'] and not args.no_recorder
+    doc['realtime_with_recorder'] = recorder
+    doc['realtime_priority'] = args.rt_priority
+    rt_env = {'EDCC_ROS_RT_PRIORITY': str(args.rt_priority)}
     with tempfile.TemporaryDirectory(prefix='bench_loop_') as tmp:
         work = Path(tmp)
         floor = ring_floor(n, timeout)
@@ -222,13 +296,35 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
         comp = lockstep(work / 'composed', n / 1000.0, True, timeout)
         doc['composed_steps_per_s'] = comp['steps_per_s']
         doc['realtime'] = {}
-        for rate in (1000.0, 2000.0):
-            key = f'{int(rate)}hz'
-            doc['realtime'][key] = realtime(work / key, rate, rt_duration, timeout, extra)
+        doc['realtime_layouts'] = {}
+        for layout in args.layouts.split(','):
+            group = LAYOUTS[layout]
+            runs = {}
+            for rate in (1000.0, 2000.0):
+                key = f'{int(rate)}hz'
+                runs[key] = realtime(work / f'{layout}_{key}', rate, rt_duration, timeout,
+                                     [*extra, *group], rt_env, recorder)
+            doc['realtime_layouts'][layout] = runs
+            if layout == 'per_node':
+                doc['realtime'] = runs
+        if not doc['realtime']:
+            doc['realtime'] = next(iter(doc['realtime_layouts'].values()))
+    doc['message_us'] = message_costs(2000 if smoke else 20000)
     doc.update(core(1 if smoke else 5))
     doc['machine']['load_average_after'] = list(os.getloadavg())
     doc['finished'] = time.strftime('%Y-%m-%dT%H:%M:%S%z')
     return doc
+
+
+def _recorder_available() -> bool:
+    return (ROOT / 'edcc_ros' / 'nodes' / 'recorder.py').is_file()
+
+
+#: Real-time process layouts: extra run_experiment arguments.
+LAYOUTS = {
+    'per_node': [],  # one process per node (as the issue's figures ask)
+    'loop_process': ['--group', 'sim_device,virtual_environment,passivation'],
+}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -239,6 +335,14 @@ def parser() -> argparse.ArgumentParser:
                     help='samples of each lockstep run (default 10000)')
     ap.add_argument('--realtime-duration', type=float, default=30.0,
                     help='seconds of each real-time run (default 30)')
+    ap.add_argument('--layouts', default='per_node',
+                    help=f'real-time process layouts, comma-separated: {", ".join(LAYOUTS)} '
+                    '(default per_node)')
+    ap.add_argument('--rt-priority', type=int, default=20,
+                    help='SCHED_FIFO priority of the node processes in the real-time runs '
+                    '(EDCC_ROS_RT_PRIORITY; 0 for normal scheduling; default 20)')
+    ap.add_argument('--no-recorder', action='store_true',
+                    help='real time without the recorder even where it exists')
     ap.add_argument('--realtime-param', action='append', metavar='NODE:NAME=VALUE',
                     help='extra run_experiment --param for the real-time runs (repeatable)')
     return ap
@@ -248,18 +352,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)
     args.argv = argv
+    unknown = [x for x in args.layouts.split(',') if x not in LAYOUTS]
+    if unknown:
+        parser().error(f'unknown layout(s) {unknown}; choose from {", ".join(LAYOUTS)}')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     doc = bench(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
-    rt = doc['realtime']
     print(f'ring floor {doc["ring_floor_steps_per_s"]:.0f} steps/s, lockstep '
           f'{doc["lockstep_steps_per_s"]:.0f} (ratio {doc["lockstep_ratio_to_floor"]:.2f}), '
           f'composed {doc["composed_steps_per_s"]:.0f}')
-    for key, r in rt.items():
-        print(f'real time {key}: late_ratio {r["late_ratio"]:.4f}, latency p50 '
-              f'{r["latency_us"]["p50"]:.0f} us, p99 {r["latency_us"]["p99"]:.0f} us, '
-              f'max {r["latency_us"]["max"]:.0f} us')
+    for layout, runs in doc['realtime_layouts'].items():
+        for key, r in runs.items():
+            print(f'real time {layout} {key}: late_ratio {r["late_ratio"]:.4f}, latency p50 '
+                  f'{r["latency_us"]["p50"]:.0f} us, p99 {r["latency_us"]["p99"]:.0f} us, '
+                  f'max {r["latency_us"]["max"]:.0f} us')
     print(f'core step us: {doc["core_step_us"]}; memory {doc["edcc_memory"]["entries"]} '
           f'entries, {doc["edcc_memory"]["bytes"]} B')
     print(f'wrote {args.out}')

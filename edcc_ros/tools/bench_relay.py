@@ -15,6 +15,7 @@ as its own process (``python -m edcc_ros.tools.bench_relay ROLE``) through
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import Any
@@ -22,9 +23,12 @@ from typing import Any
 from sensor_msgs.msg import JointState
 
 from edcc_ros.core.records import STATE_FIELDS
-from edcc_ros.nodes.common import GraphNode, LOCKSTEP_QOS, run, stamp_ns
+from edcc_ros.nodes.common import GraphNode, LOCKSTEP_QOS, REALTIME_QOS, run, stamp_ns
 
 ROLES = ('dev', 'env', 'pas')
+#: The graph's lockstep QoS; ``EDCC_BENCH_QOS=best_effort`` measures the real-time one instead
+#: (a lost sample then stalls the ring until the re-send).
+QOS = REALTIME_QOS if os.environ.get('EDCC_BENCH_QOS') == 'best_effort' else LOCKSTEP_QOS
 
 
 def _joint_state(n_pos: int, n_vel: int, n_eff: int, names: list[str]) -> JointState:
@@ -43,8 +47,8 @@ class RelayDevice(GraphNode):
         super().__init__('relay_device', **kwargs)
         self._steps = steps
         self._observers = observers
-        self._pub = self.create_publisher(JointState, 'joint_states', LOCKSTEP_QOS)
-        self.create_subscription(JointState, 'effort_command', self._on_command, LOCKSTEP_QOS)
+        self._pub = self.create_publisher(JointState, 'joint_states', QOS)
+        self.create_subscription(JointState, 'effort_command', self._on_command, QOS)
         self._msg = _joint_state(1, 1, 1, ['joint'])
         self.k = 0
         self._waiting = -1
@@ -86,8 +90,8 @@ class RelayDevice(GraphNode):
 class RelayEnvironment(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('relay_environment', **kwargs)
-        self._pub = self.create_publisher(JointState, 'environment/effort', LOCKSTEP_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_js, LOCKSTEP_QOS)
+        self._pub = self.create_publisher(JointState, 'environment/effort', QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_js, QOS)
         self._out = _joint_state(1, 0, 1, ['joint'])
 
     def _on_js(self, msg: JointState) -> None:
@@ -100,10 +104,10 @@ class RelayPassivation(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('passivation', **kwargs)
-        self._cmd_pub = self.create_publisher(JointState, 'effort_command', LOCKSTEP_QOS)
-        self._state_pub = self.create_publisher(JointState, '~/state', LOCKSTEP_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_js, LOCKSTEP_QOS)
-        self.create_subscription(JointState, 'environment/effort', self._on_env, LOCKSTEP_QOS)
+        self._cmd_pub = self.create_publisher(JointState, 'effort_command', QOS)
+        self._state_pub = self.create_publisher(JointState, '~/state', QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_js, QOS)
+        self.create_subscription(JointState, 'environment/effort', self._on_env, QOS)
         self._cmd = _joint_state(0, 0, 1, ['joint'])
         self._state = _joint_state(len(STATE_FIELDS), 0, 0, list(STATE_FIELDS))
         self._js: dict[int, JointState] = {}

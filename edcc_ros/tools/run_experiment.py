@@ -12,6 +12,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -87,7 +88,36 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
+def process_groups(graph: Sequence[Any], groups: Sequence[str]) -> list[list[Any]]:
+    """The processes to start: each ``NODE,NODE`` of ``groups`` together, the rest alone."""
+    by_name = {spec.name: spec for spec in graph}
+    result: list[list[Any]] = []
+    placed: set[str] = set()
+    for group in groups:
+        names = [n.strip() for n in group.split(',') if n.strip()]
+        bad = [n for n in names if n not in by_name or n in placed]
+        if bad or not names:
+            raise SystemExit(f'error: --group {group!r}: unknown or repeated node(s) {bad}; '
+                             f'nodes: {", ".join(by_name)}')
+        placed.update(names)
+        result.append([by_name[n] for n in names])
+    result.extend([spec] for spec in graph if spec.name not in placed)
+    return result
+
+
+def use_fastdds_profile() -> str:
+    """Select config/fastdds_shm.xml for this process and its children, unless the user
+    chose a Fast DDS profile already (``FASTRTPS_DEFAULT_PROFILES_FILE``); returns the one
+    in force. Must run before ``rclpy.init``."""
+    from edcc_ros.graph import config_dir
+    profile = config_dir() / 'fastdds_shm.xml'
+    if profile.is_file():
+        os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
+    return os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
+
+
 def _subprocess_env() -> dict[str, str]:
+    use_fastdds_profile()
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'
@@ -116,13 +146,17 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import rclpy
-    from edcc_ros.nodes.common import executor_kind, make_executor
+    from edcc_ros.nodes.common import apply_realtime_priority, executor_kind, make_executor
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     params = build_parameters(args)
     params_file = write_params_file(out / 'params.yaml', params)
     graph = load_graph()
+    use_fastdds_profile()
+    if args.composed:
+        # The nodes run here: this process gets their priority (the observers share it).
+        apply_realtime_priority()
     rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
     collector = Collector(args.mode)
     executor = make_executor()
@@ -138,13 +172,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 composed.append(spec.load_class()())
             for n in composed:
                 executor.add_node(n)
+            gc.freeze()  # as edcc_ros.nodes.common.run does for a node process
         else:
-            for spec in graph:
-                procs[spec.name] = subprocess.Popen(
-                    [sys.executable, '-m', spec.module, '--ros-args', '--params-file',
-                     str(params_file)], env=_subprocess_env(),
-                    stdout=open(out / f'{spec.name}.log', 'wb'), stderr=subprocess.STDOUT)
-        device = next(s.name for s in graph if s.role == 'device')
+            for group in process_groups(graph, args.group or []):
+                # A process of one node runs its module; a group runs nodes.compose.
+                name = '+'.join(g.name for g in group)
+                cmd = ([sys.executable, '-m', group[0].module] if len(group) == 1 else
+                       [sys.executable, '-m', 'edcc_ros.nodes.compose',
+                        *(g.name for g in group)])
+                procs[name] = subprocess.Popen(
+                    [*cmd, '--ros-args', '--params-file', str(params_file)],
+                    env=_subprocess_env(), stdout=open(out / f'{name}.log', 'wb'),
+                    stderr=subprocess.STDOUT)
+        device_node = next(s.name for s in graph if s.role == 'device')
+        device = device_node if args.composed else next(
+            name for name in procs if device_node in name.split('+'))
         last_report = t0
         pids = {name: p.pid for name, p in procs.items()}
         pids['runner'] = os.getpid()
@@ -211,6 +253,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
                if cpu_last else math.nan) for name in pids}
     metrics['executor'] = executor_kind()
+    metrics['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     record.save(out / 'record.npz')
@@ -228,6 +271,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--out', type=Path, required=True, help='output directory')
     ap.add_argument('--composed', action='store_true',
                     help='all nodes in this one process, on one executor')
+    ap.add_argument('--group', action='append', metavar='NODE,NODE',
+                    help='run these graph nodes together in one process (repeatable); '
+                    'the others run one per process')
     ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
                     help='override a node parameter (repeatable)')
     ap.add_argument('--timeout', type=float, default=600.0, help='give up after [s]')

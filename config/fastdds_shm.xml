@@ -1,0 +1,34 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  Fast DDS profile of the edcc_ros graph (docs/performance.md): user data between processes on
+  this host goes through shared memory; UDPv4 on 127.0.0.1 only carries discovery (the
+  LOCALHOST discovery range) and is the fallback. run_experiment and bench_loop select it with
+  FASTRTPS_DEFAULT_PROFILES_FILE unless that is already set. Data sharing (zero copy) is not
+  used: it needs bounded (plain) types and sensor_msgs/JointState has unbounded sequences.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>edcc_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>edcc_udp_localhost</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="edcc_ros_participant" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>edcc_shm</transport_id>
+          <transport_id>edcc_udp_localhost</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
