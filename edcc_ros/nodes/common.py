@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gc
 import math
 import os
 import signal
@@ -226,10 +225,6 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     try:
         for factory in factories:
             nodes.append(factory())
-        if os.environ.get('EDCC_ROS_GC_FREEZE', '1') == '1':
-            # Everything built so far lives as long as the process: keep it out of the cyclic
-            # collector's scans, so a collection costs only what the samples allocate.
-            gc.freeze()
         spin_nodes(nodes, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

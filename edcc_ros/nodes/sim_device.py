@@ -19,6 +19,7 @@ are published on ``~/timing`` (DiagnosticArray, 1 Hz) and logged at the end.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -150,6 +151,8 @@ class SimDevice(GraphNode):
           'the end; empty for none', read_only=True)
         d('spin_margin_us', 0.0, 'real time: sleep until this long before each deadline, then '
           'poll the clock [us]; 0 sleeps to the deadline', read_only=True, low=0.0, high=1e5)
+        d('timing_file', '', 'write the final timing counters and latency quantiles here '
+          '(JSON) at the end; empty for none', read_only=True)
         d('resend_timeout', 0.2, 'lockstep: re-publish a sample unanswered this long [s]',
           low=0.001, high=60.0)
 
@@ -331,6 +334,10 @@ class SimDevice(GraphNode):
             self._thread.join(timeout=1.0)
         if self._latency_file:
             np.save(self._latency_file, self._latency[:self._latency_n])
+        if self._params.values['timing_file']:
+            # A file, unlike the last diagnostics message, survives the process's exit.
+            with open(self._params.values['timing_file'], 'w', encoding='utf-8') as f:
+                json.dump(self.timing(final=True), f)
         self._publish_timing(final=True)
         t = self.timing(final=True)
         self.get_logger().info('finished: ' + ', '.join(f'{k}={v}' for k, v in t.items()))

@@ -136,7 +136,8 @@ def lockstep(out: Path, duration: float, composed: bool, timeout: float) -> dict
     args = ['--scenario', 'wall_800', '--method', 'edcc', '--duration', str(duration)]
     m = run_graph(out, args + (['--composed'] if composed else []), timeout)
     return {'steps_per_s': m['steps_per_s'], 'samples': m['steps'],
-            'cpu_percent': m['cpu_percent'], 'late_commands': int(m['timing']['late_commands'])}
+            'cpu_percent': m['cpu_percent'],
+            'late_commands': int(m['timing'].get('late_commands', -1))}
 
 
 def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
@@ -165,7 +166,8 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
     args = ['--scenario', 'prolonged', '--method', 'edcc', '--mode', 'realtime',
             '--duration', str(duration), '--param', f'sim_device:rate_hz={rate_hz}',
             '--param', f'passivation:sample_period={1.0 / rate_hz!r}',
-            '--param', f'sim_device:latency_file={lat_file}', *extra]
+            '--param', f'sim_device:latency_file={lat_file}',
+            '--param', f'sim_device:timing_file={out / "timing.json"}', *extra]
     try:
         m = run_graph(out, args, timeout, env)
     finally:
@@ -180,7 +182,8 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
     if rec_proc is not None:
         # Over the whole run, start-up included (the graph's own figures start at sample 0).
         m['cpu_percent']['recorder'] = rec_cpu
-    t = m['timing']
+    # The device's own end-of-run file; its last diagnostics message may be lost at exit.
+    t = json.loads((out / 'timing.json').read_text())
     samples = int(t['samples'])
     late = int(t['late_commands']) + int(t['missing_commands'])
     lat = np.load(lat_file) * 1e-3 if lat_file.is_file() else np.zeros(0)

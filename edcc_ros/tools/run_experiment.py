@@ -12,7 +12,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
 import os
@@ -172,7 +171,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 composed.append(spec.load_class()())
             for n in composed:
                 executor.add_node(n)
-            gc.freeze()  # as edcc_ros.nodes.common.run does for a node process
         else:
             for group in process_groups(graph, args.group or []):
                 # A process of one node runs its module; a group runs nodes.compose.
@@ -185,6 +183,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     env=_subprocess_env(), stdout=open(out / f'{name}.log', 'wb'),
                     stderr=subprocess.STDOUT)
         device_node = next(s.name for s in graph if s.role == 'device')
+        # Looked up once: this loop runs once per callback.
+        device_obj = next((n for n in composed if n.get_name() == device_node), None)
         device = device_node if args.composed else next(
             name for name in procs if device_node in name.split('+'))
         last_report = t0
@@ -204,8 +204,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 elif all(math.isfinite(v) for v in now_cpu.values()):
                     cpu_at, cpu_last = time.monotonic(), now_cpu
             if args.composed:
-                done = any(getattr(n, 'finished', False) for n in composed
-                           if n.get_name() == device)
+                done = device_obj.finished
             else:
                 done = procs[device].poll() is not None
                 crashed = [n for n, p in procs.items() if p.poll() not in (None, 0)]
