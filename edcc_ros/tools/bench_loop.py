@@ -1,14 +1,18 @@
 """Benchmark of the closed loop on this machine; writes one JSON file (a benchmark, not a test).
 
-In one run (about 2.5 minutes; ``--smoke``: a few hundred steps, seconds):
+In one run (about 2.5 minutes with the default layout, 3.5 with both; ``--smoke``: a few
+hundred steps, about 25 s):
 
 * ``ring_floor_steps_per_s``: three relay processes with the graph's hops, messages, QoS and
   executor, doing no work (:mod:`edcc_ros.tools.bench_relay`), and the same collector;
 * ``lockstep_steps_per_s``: the real graph in lockstep, one process per node, and
-  ``lockstep_ratio_to_floor``; ``composed_steps_per_s``: all nodes in one process;
+  ``lockstep_ratio_to_floor``: floor and graph alternate for ``--rounds`` rounds, medians;
+  ``composed_steps_per_s``: all nodes in one process;
 * ``realtime``: 1 kHz and 2 kHz for ``--realtime-duration`` s each (the prolonged hand
-  interaction), one process per node: ``late_ratio``, command arrival latency at the device
-  (p50/p99/p999/max, from the joint-state stamp to the command's arrival), CPU per process;
+  interaction), one process per node (``--layouts`` adds the loop in one process), the node
+  processes under SCHED_FIFO ``--rt-priority``, a recorder beside them where one exists:
+  ``late_ratio``, command arrival latency at the device (p50/p99/p999/max, from the
+  joint-state stamp to the command's arrival), CPU per process;
 * ``core_step_us``: one ``Passivator.step`` of edcc, tdpa and none in the core alone, replaying
   the inputs of the 30 s prolonged interaction; ``edcc_memory`` after that interaction;
 * ``machine``: cores, load, Python, rclpy, RMW, executor, Fast DDS profile.
@@ -267,10 +271,6 @@ def core(repeats: int) -> dict[str, Any]:
     return result
 
 
-def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)
-
-
 def bench(args: argparse.Namespace) -> dict[str, Any]:
     from edcc_ros.tools.run_experiment import use_fastdds_profile
 
@@ -290,13 +290,21 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
     rt_env = {'EDCC_ROS_RT_PRIORITY': str(args.rt_priority)}
     with tempfile.TemporaryDirectory(prefix='bench_loop_') as tmp:
         work = Path(tmp)
-        floor = ring_floor(n, timeout)
-        doc['ring_floor_steps_per_s'] = floor['steps_per_s']
-        ls = lockstep(work / 'lockstep', n / 1000.0, False, timeout)
-        doc['lockstep_steps_per_s'] = ls['steps_per_s']
-        doc['lockstep_ratio_to_floor'] = ls['steps_per_s'] / floor['steps_per_s']
+        # Floor and graph alternate, so that a change in the machine's load between them
+        # shows up as a spread of the per-round ratios rather than as a biased ratio.
+        rounds = []
+        for i in range(1 if smoke else args.rounds):
+            floor = ring_floor(n, timeout)
+            ls = lockstep(work / f'lockstep{i}', n / 1000.0, False, timeout)
+            rounds.append({'floor': floor['steps_per_s'], 'lockstep': ls['steps_per_s'],
+                           'ratio': ls['steps_per_s'] / floor['steps_per_s'],
+                           'load_1min': os.getloadavg()[0]})
+        doc['lockstep_rounds'] = rounds
+        doc['ring_floor_steps_per_s'] = _median([r['floor'] for r in rounds])
+        doc['lockstep_steps_per_s'] = _median([r['lockstep'] for r in rounds])
+        doc['lockstep_ratio_to_floor'] = _median([r['ratio'] for r in rounds])
         doc['lockstep_cpu_percent'] = ls['cpu_percent']
-        comp = lockstep(work / 'composed', n / 1000.0, True, timeout)
+        comp = lockstep(work / 'composed', 2 * n / 1000.0, True, timeout)
         doc['composed_steps_per_s'] = comp['steps_per_s']
         doc['realtime'] = {}
         doc['realtime_layouts'] = {}
@@ -319,6 +327,12 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
     return doc
 
 
+def _median(values: Sequence[float]) -> float:
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+
+
 def _recorder_available() -> bool:
     return (ROOT / 'edcc_ros' / 'nodes' / 'recorder.py').is_file()
 
@@ -334,8 +348,10 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='bench_loop', description=__doc__.splitlines()[0])
     ap.add_argument('--out', type=Path, required=True, help='JSON file to write')
     ap.add_argument('--smoke', action='store_true', help='a few hundred steps: fields only')
-    ap.add_argument('--lockstep-steps', type=int, default=10000,
-                    help='samples of each lockstep run (default 10000)')
+    ap.add_argument('--lockstep-steps', type=int, default=5000,
+                    help='samples of each floor and lockstep run (default 5000)')
+    ap.add_argument('--rounds', type=int, default=3,
+                    help='alternating floor/lockstep rounds; medians are reported (default 3)')
     ap.add_argument('--realtime-duration', type=float, default=30.0,
                     help='seconds of each real-time run (default 30)')
     ap.add_argument('--layouts', default='per_node',

@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 elif all(math.isfinite(v) for v in now_cpu.values()):
                     cpu_at, cpu_last = time.monotonic(), now_cpu
             if args.composed:
-                done = device_obj.finished
+                done = device_obj is not None and bool(device_obj.finished)
             else:
                 done = procs[device].poll() is not None
                 crashed = [n for n, p in procs.items() if p.poll() not in (None, 0)]
