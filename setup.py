@@ -14,6 +14,10 @@ EXECUTABLES = {
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
     'run_experiment': 'edcc_ros.tools.run_experiment:main',
     'bench_loop': 'edcc_ros.tools.bench_loop:main',
+    'stability_sweep': 'edcc_ros.tools.stability_sweep:main',
+    'recorder': 'edcc_ros.nodes.recorder:main',
+    'analyze_bag': 'edcc_ros.tools.analyze_bag:main',
+    'recover_bag': 'edcc_ros.tools.recover_bag:main',
 }
 
 setup(
