@@ -183,9 +183,13 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
             except subprocess.TimeoutExpired:
                 rec_proc.kill()
                 rec_proc.wait()
+    rec_summary = ''
     if rec_proc is not None:
         # Over the whole run, start-up included (the graph's own figures start at sample 0).
         m['cpu_percent']['recorder'] = rec_cpu
+        closed = [ln for ln in (out / 'recorder.log').read_text().splitlines()
+                  if 'recorder: closed' in ln]
+        rec_summary = closed[-1].split(': ', 2)[-1] if closed else 'no summary (see its log)'
     # The device's own end-of-run file; its last diagnostics message may be lost at exit.
     t = json.loads((out / 'timing.json').read_text())
     samples = int(t['samples'])
@@ -201,6 +205,7 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
         'commands_within_period': (float(np.mean(lat < 1e6 / rate_hz)) if len(lat)
                                    else math.nan),
         'cpu_percent': m['cpu_percent'], 'collected_states': m['steps'],
+        'recorder_counts': rec_summary,
         # How late the device loop itself woke for its ticks (scheduling jitter).
         'wake_late_us': {q: float(t.get(f'wake_late_{q}_us', 'nan'))
                          for q in ('p50', 'p99', 'max')},
