@@ -44,3 +44,8 @@ def test_bench_loop_smoke_writes_every_field_finite(tmp_path):
     mem = doc['edcc_memory']
     assert mem['entries'] >= 1 and mem['bytes'] > 0 and mem['interaction_s'] == 30.0
     assert mem['entries'] <= min(mem['capacity'], mem['bound_entries'])
+    # The targets are evaluated (not asserted: a smoke run's figures mean nothing).
+    assert {'late_ratio_1khz', 'late_ratio_2khz', 'lockstep_steps_per_s',
+            'lockstep_ratio_to_floor', 'composed_steps_per_s', 'core_step_us_edcc'} <= set(
+        doc['targets'])
+    assert all(isinstance(t['met'], bool) for t in doc['targets'].values())

@@ -327,9 +327,30 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
             doc['realtime'] = next(iter(doc['realtime_layouts'].values()))
     doc['message_us'] = message_costs(2000 if smoke else 20000)
     doc.update(core(1 if smoke else 5))
+    doc['targets'] = targets(doc)
     doc['machine']['load_average_after'] = list(os.getloadavg())
     doc['finished'] = time.strftime('%Y-%m-%dT%H:%M:%S%z')
     return doc
+
+
+def targets(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Issue 5's targets against this run's figures (per-node layout for real time)."""
+    rt = doc['realtime']
+    rows = {
+        'late_ratio_1khz': (rt['1000hz']['late_ratio'], '<=', 0.001),
+        'late_ratio_2khz': (rt['2000hz']['late_ratio'], '<=', 0.01),
+        'lockstep_steps_per_s': (doc['lockstep_steps_per_s'], '>=', 2000.0),
+        'lockstep_ratio_to_floor': (doc['lockstep_ratio_to_floor'], '>=', 0.8),
+        'composed_steps_per_s': (doc['composed_steps_per_s'], '>=', 5000.0),
+        'core_step_us_edcc': (doc['core_step_us']['edcc'], '<=', 2.0),
+    }
+    for layout, runs in doc['realtime_layouts'].items():
+        if layout != 'per_node':
+            rows[f'late_ratio_1khz_{layout}'] = (runs['1000hz']['late_ratio'], '<=', 0.001)
+            rows[f'late_ratio_2khz_{layout}'] = (runs['2000hz']['late_ratio'], '<=', 0.01)
+    return {name: {'measured': value, 'target': f'{op} {bound:g}',
+                   'met': bool(value <= bound if op == '<=' else value >= bound)}
+            for name, (value, op, bound) in rows.items()}
 
 
 def _median(values: Sequence[float]) -> float:
@@ -393,6 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f'max {r["latency_us"]["max"]:.0f} us')
     print(f'core step us: {doc["core_step_us"]}; memory {doc["edcc_memory"]["entries"]} '
           f'entries, {doc["edcc_memory"]["bytes"]} B')
+    missed = [name for name, t in doc['targets'].items() if not t['met']]
+    print(f'targets not met: {", ".join(missed) or "none"}')
     print(f'wrote {args.out}')
     return 0
 
