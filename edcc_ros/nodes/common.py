@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -44,6 +45,32 @@ def sample_qos(mode: str) -> QoSProfile:
 def observer_qos(mode: str) -> QoSProfile:
     """QoS for a subscriber that must see every sample without slowing the loop."""
     return LOCKSTEP_QOS if mode == 'lockstep' else OBSERVER_QOS
+
+
+#: Executors a process may spin its nodes on; chosen per process with ``EDCC_ROS_EXECUTOR``.
+EXECUTORS = ('single', 'events')
+DEFAULT_EXECUTOR = 'events'
+
+
+def executor_kind() -> str:
+    """The executor of this process: ``EDCC_ROS_EXECUTOR`` if set, else the default."""
+    kind = os.environ.get('EDCC_ROS_EXECUTOR', DEFAULT_EXECUTOR)
+    if kind not in EXECUTORS:
+        raise ValueError(f'EDCC_ROS_EXECUTOR must be one of {EXECUTORS}, got {kind!r}')
+    return kind
+
+
+def make_executor(kind: str | None = None) -> Any:
+    """A new executor of ``kind`` (default :func:`executor_kind`).
+
+    ``events`` is rclpy.experimental.EventsExecutor: its wait and dispatch run in C++, so a
+    message costs less Python per callback (docs/performance.md has the figures).
+    """
+    kind = kind or executor_kind()
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -132,7 +159,7 @@ class GraphNode(Node):
 
 def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event) -> None:
     """Spin ``nodes`` on one executor until ``stop`` is set, a node finishes, or shutdown."""
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     for n in nodes:
         executor.add_node(n)
     try:
@@ -143,12 +170,48 @@ def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event) -> None:
         executor.shutdown(timeout_sec=0.5)
 
 
+def realtime_priority() -> int:
+    """``EDCC_ROS_RT_PRIORITY``: SCHED_FIFO priority (1-99) of a node process; 0 is off."""
+    raw = os.environ.get('EDCC_ROS_RT_PRIORITY', '0')
+    try:
+        prio = int(raw)
+    except ValueError:
+        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be an integer 0-99, got {raw!r}') from None
+    if not 0 <= prio <= 99:
+        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be 0-99, got {prio}')
+    return prio
+
+
+def apply_realtime_priority() -> int:
+    """Put this process under SCHED_FIFO if ``EDCC_ROS_RT_PRIORITY`` asks for it.
+
+    Called before ``rclpy.init``, so every thread created afterwards (the device loop, the
+    executor, the DDS receive threads) inherits the policy: a sample is not queued behind
+    other processes' work. Needs root or an rtprio limit; without it the node runs at normal
+    priority and says so. :returns: the priority in force (0 if none).
+    """
+    prio = realtime_priority()
+    if prio and hasattr(os, 'sched_setscheduler'):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as exc:
+            print(f'warning: SCHED_FIFO {prio} refused ({exc}); normal priority',
+                  file=sys.stderr)
+            return 0
+    return prio
+
+
 def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None) -> int:
     """The ``main()`` of every executable: init, spin, and on SIGINT/SIGTERM or the end of the
     run call each node's ``on_shutdown`` *before* the context goes down (so a last zero
     command can still be published), then destroy and shut down. Exit code 0, no traceback.
     """
     # rclpy's own handlers would shut the context down before we could publish zero torque.
+    try:
+        apply_realtime_priority()
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()

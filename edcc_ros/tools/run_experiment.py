@@ -48,6 +48,8 @@ class Collector:
         self.node = Node('experiment_collector')
         self.joint_states: list[tuple[int, float, float, float]] = []
         self.states: list[tuple[int, list[float]]] = []
+        #: time.monotonic_ns() at each state's arrival: the loop's rate, without start-up.
+        self.arrivals: list[int] = []
         self.timing: dict[str, str] = {}
         self.last_ns = -1
         self.event = threading.Event()
@@ -60,6 +62,7 @@ class Collector:
         def on_state(msg: Any) -> None:
             ns = stamp_ns(msg.header.stamp)
             self.states.append((ns, list(msg.position)))
+            self.arrivals.append(time.monotonic_ns())
             self.last_ns = ns
 
         def on_timing(msg: Any) -> None:
@@ -71,22 +74,63 @@ class Collector:
         self.node.create_subscription(DiagnosticArray, 'sim_device/timing', on_timing,
                                       DIAGNOSTICS_QOS)
 
+    def steps_per_s(self) -> float:
+        """Samples per second through the loop, over all but the first tenth of the run."""
+        t = self.arrivals
+        first = len(t) // 10
+        if len(t) - first < 2 or t[-1] == t[first]:
+            return float('nan')
+        return (len(t) - 1 - first) * 1e9 / (t[-1] - t[first])
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (Linux /proc), NaN if gone."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def process_groups(graph: Sequence[Any], groups: Sequence[str]) -> list[list[Any]]:
+    """The processes to start: each ``NODE,NODE`` of ``groups`` together, the rest alone."""
+    by_name = {spec.name: spec for spec in graph}
+    result: list[list[Any]] = []
+    placed: set[str] = set()
+    for group in groups:
+        names = [n.strip() for n in group.split(',') if n.strip()]
+        bad = [n for n in names if n not in by_name or n in placed]
+        if bad or not names:
+            raise SystemExit(f'error: --group {group!r}: unknown or repeated node(s) {bad}; '
+                             f'nodes: {", ".join(by_name)}')
+        placed.update(names)
+        result.append([by_name[n] for n in names])
+    result.extend([spec] for spec in graph if spec.name not in placed)
+    return result
+
+
+def use_fastdds_profile() -> str:
+    """Select config/fastdds_shm.xml for this process and its children, unless the user
+    chose a Fast DDS profile already (``FASTRTPS_DEFAULT_PROFILES_FILE``); returns the one
+    in force. Must run before ``rclpy.init``."""
+    from edcc_ros.graph import config_dir
+    profile = config_dir() / 'fastdds_shm.xml'
+    if profile.is_file():
+        os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
+    return os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
+
 
 def _subprocess_env() -> dict[str, str]:
+    use_fastdds_profile()
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'
     return env
 
 
-def _spawn(module: str, log: Path, ros_args: list[str]) -> 'subprocess.Popen[bytes]':
-    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', *ros_args],
-                            env=_subprocess_env(), stdout=open(log, 'wb'),
-                            stderr=subprocess.STDOUT)
-
-
-def _spawn_tool(module: str, log: Path, argv: list[str]) -> 'subprocess.Popen[bytes]':
-    return subprocess.Popen([sys.executable, '-m', module, *argv], env=_subprocess_env(),
+def _spawn(argv: list[str], log: Path) -> 'subprocess.Popen[bytes]':
+    """Start ``python ARGV...`` with this run's environment, output to ``log``."""
+    return subprocess.Popen([sys.executable, *argv], env=_subprocess_env(),
                             stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
 
 
@@ -146,7 +190,7 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from edcc_ros.nodes.common import apply_realtime_priority, executor_kind, make_executor
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -154,9 +198,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     params_file = write_params_file(out / 'params.yaml', params)
     hardware = args.device != 'sim'
     graph = load_graph(hardware=hardware)
+    use_fastdds_profile()
+    if args.composed:
+        # The nodes run here: this process gets their priority (the observers share it).
+        apply_realtime_priority()
     rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
     collector = Collector(args.mode)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(collector.node)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     composed: list[Any] = []
@@ -164,39 +212,68 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     observers = params['passivation']['wait_for_subscribers']
     t0 = time.monotonic()
     deadline = t0 + args.timeout
-    device = next(s.name for s in graph if s.role == 'device')
-    ordered = [s for s in graph if s.role != 'device'] + [s for s in graph if s.role == 'device']
+    device_node = next(s.name for s in graph if s.role == 'device')
 
-    def start(spec: Any) -> None:
-        if args.composed:
-            node = spec.load_class()()
-            composed.append(node)
-            executor.add_node(node)
-        else:
-            procs[spec.name] = _spawn(spec.module, out / f'{spec.name}.log',
-                                      ['--params-file', str(params_file)])
+    def start_group(group: list[Any]) -> str:
+        # A process of one node runs its module; a group runs nodes.compose.
+        name = '+'.join(g.name for g in group)
+        argv = (['-m', group[0].module] if len(group) == 1 else
+                ['-m', 'edcc_ros.nodes.compose', *(g.name for g in group)])
+        procs[name] = _spawn([*argv, '--ros-args', '--params-file', str(params_file)],
+                             out / f'{name}.log')
+        return name
 
     emulator: subprocess.Popen[bytes] | None = None
     released = math.inf
     try:
         if args.device == 'emulator':
             # Held still until the loop is closed, then released (SIGUSR1).
-            emulator = _spawn_tool('edcc_ros.tools.device_emulator', out / 'emulator.log', [
-                '--scenario', args.scenario, '--link', str(out / 'device'), '--hold',
-                '--record', str(out / 'device.npz')])
+            emulator = _spawn(['-m', 'edcc_ros.tools.device_emulator', '--scenario',
+                               args.scenario, '--link', str(out / 'device'), '--hold',
+                               '--record', str(out / 'device.npz')], out / 'emulator.log')
             procs['emulator'] = emulator
             _wait_for_path(out / 'device', deadline)
         if not args.no_bag:
-            procs['recorder'] = _spawn('edcc_ros.nodes.recorder', out / 'recorder.log', [
-                '-p', f'output_dir:={out}', '-p', 'bag_name:=bag', '-p',
-                f'storage:={args.storage}'])
-        for spec in ordered:
-            if spec.name == device and not hardware:
+            procs['recorder'] = _spawn([
+                '-m', 'edcc_ros.nodes.recorder', '--ros-args', '-p', f'output_dir:={out}',
+                '-p', 'bag_name:=bag', '-p', f'storage:={args.storage}'],
+                out / 'recorder.log')
+        if args.composed:
+            for spec in [s for s in graph if s.name != device_node] + \
+                    [s for s in graph if s.name == device_node]:
+                if spec.name == device_node and not hardware:
+                    _wait_for_graph(executor, collector.node, observers, deadline, procs)
+                node = spec.load_class()()
+                composed.append(node)
+                executor.add_node(node)
+            device = device_node
+        else:
+            groups = process_groups(graph, args.group or [])
+            device_group = next(g for g in groups if any(s.name == device_node for s in g))
+            for group in groups:
+                if group is not device_group:
+                    start_group(group)
+            if not hardware and len(device_group) == 1:
                 _wait_for_graph(executor, collector.node, observers, deadline, procs)
-            start(spec)
+            device = start_group(device_group)
+        # Looked up once: this loop runs once per callback.
+        device_obj = next((n for n in composed if n.get_name() == device_node), None)
         last_report = t0
+        pids = {name: p.pid for name, p in procs.items()}
+        pids['runner'] = os.getpid()
+        cpu_start: dict[str, float] = {}
+        cpu_last: dict[str, float] = {}
+        cpu_t0 = cpu_at = 0.0
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+            if collector.arrivals and time.monotonic() - cpu_at > 0.25:
+                # CPU use from the first closed-loop sample to the last reading while every
+                # process was still alive (the device exits at the end).
+                now_cpu = {name: cpu_seconds(pid) for name, pid in pids.items()}
+                if not cpu_start:
+                    cpu_t0, cpu_start = time.monotonic(), now_cpu
+                elif all(math.isfinite(v) for v in now_cpu.values()):
+                    cpu_at, cpu_last = time.monotonic(), now_cpu
             if hardware:
                 # Real time on the device's clock: release once the loop is closed, then run
                 # for the duration (the driver runs until stopped).
@@ -209,8 +286,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if crashed:
                     raise RuntimeError(f'{crashed} exited early; see {out}/<node>.log')
             elif args.composed:
-                done = any(getattr(n, 'finished', False) for n in composed
-                           if n.get_name() == device)
+                done = device_obj is not None and bool(device_obj.finished)
             else:
                 done = procs[device].poll() is not None
                 crashed = [n for n, p in procs.items() if p.poll() not in (None, 0)]
@@ -256,6 +332,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     metrics['timing'] = collector.timing
     if not args.no_bag:
         metrics['bag'] = str(out / 'bag')
+    metrics['steps_per_s'] = collector.steps_per_s()
+    metrics['cpu_percent'] = {
+        name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
+               if cpu_last else math.nan) for name in pids}
+    metrics['executor'] = executor_kind()
+    metrics['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     record.save(out / 'record.npz')
@@ -273,6 +355,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--out', type=Path, required=True, help='output directory')
     ap.add_argument('--composed', action='store_true',
                     help='all nodes in this one process, on one executor')
+    ap.add_argument('--group', action='append', metavar='NODE,NODE',
+                    help='run these graph nodes together in one process (repeatable); '
+                    'the others run one per process')
     ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
                     help='override a node parameter (repeatable)')
     ap.add_argument('--device', default='sim', choices=('sim', 'emulator', 'serial'),
