@@ -16,7 +16,7 @@ def test_nodes_grouped_in_one_process_still_equal_the_core(tmp_path):
     log = (tmp_path / 'virtual_environment+passivation.log').read_text()
     assert 'finished after 1000 samples' in log
     assert set(metrics['cpu_percent']) == {'sim_device', 'virtual_environment+passivation',
-                                           'runner'}
+                                           'runner', 'recorder'}
 
 
 def test_the_single_threaded_executor_fallback_still_equals_the_core(tmp_path, monkeypatch):
