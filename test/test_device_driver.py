@@ -264,8 +264,10 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     try:
         params = scenario_parameters(sc, 'edcc', mode='realtime')
         params['passivation']['wait_for_subscribers'] = 1
-        # The driver sends a command at the device's next sample: one sample of delay.
-        params['passivation']['command_delay'] = 1
+        # The driver sends a command at the device's next sample or, when the command is
+        # late, the one after: predicting across 2 samples covers both (over-predicting
+        # only dissipates a little more).
+        params['passivation']['command_delay'] = 2
         params['device_driver'] = driver_parameters(sc, port, auto_enable=True)
         pfile = write_params_file(tmp_path / 'params.yaml', params)
         js, states = [], []

@@ -1,21 +1,22 @@
-"""``make demo``: the paper's simulations, then EDCC and TDPA through the ROS graph.
+"""``make demo``: the paper's simulations, then TDPA and EDCC through the ROS graph.
 
-1. ``reproduce_paper`` into ``OUT/paper`` (Figs. 1-6, metrics.json);
-2. the simulated graph (three processes, lockstep) on ``--scenario`` with TDPA and with EDCC,
-   into ``OUT/graph/<method>``;
-3. comparison figures of the two graph runs into ``OUT/graph``.
+1. ``reproduce_paper`` into ``OUT/paper`` (Figs. 1-9, metrics.json);
+2. the simulated graph (three processes, lockstep, recorder running) on ``--scenario`` with
+   TDPA and with EDCC, into ``OUT/graph/<method>`` (bag, metrics.json, logs);
+3. ``analyze_bag`` on the two bags just recorded: comparison figures, metrics.json and a
+   table in ``OUT/graph``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 import sys
 from typing import Sequence
 
-from edcc_ros.core.records import RunRecord
-from edcc_ros.core.scenarios import get_scenario, SCENARIOS
+from edcc_ros.core.scenarios import SCENARIOS
+
+METHODS = ('tdpa', 'edcc')
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -23,32 +24,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--out', type=Path, default=Path('out'))
     ap.add_argument('--scenario', default='wall_800', choices=tuple(SCENARIOS))
     args = ap.parse_args(argv)
-    from edcc_ros.tools import reproduce_paper, run_experiment
-    from edcc_ros.tools.plotting import comparison_figures, curve_from_record
+    from edcc_ros.tools import analyze_bag, reproduce_paper, run_experiment
 
     print('== 1/3 reproduce_paper', flush=True)
     reproduce_paper.main(['--out', str(args.out / 'paper')])
-    records = []
-    for i, method in enumerate(('tdpa', 'edcc')):
-        print(f'== 2/3 graph: {args.scenario} with {method} (lockstep, 3 processes)',
-              flush=True)
+    bags = []
+    for method in METHODS:
+        print(f'== 2/3 graph: {args.scenario} with {method} (lockstep, one process per node, '
+              f'recorded)', flush=True)
         run_dir = args.out / 'graph' / method
+        if run_dir.exists():
+            # A bag is never overwritten: a new demo replaces the old run as a whole.
+            import shutil
+            shutil.rmtree(run_dir)
         run_experiment.main(['--scenario', args.scenario, '--method', method, '--out',
                              str(run_dir), '--quiet'])
-        records.append((method, RunRecord.load(run_dir / 'record.npz')))
-    sc = get_scenario(args.scenario)
-    curves = [curve_from_record(m, r, sc.surface, sc.unit) for m, r in records]
-    figs = comparison_figures(args.out / 'graph', curves,
-                              f'{args.scenario} through the ROS graph: TDPA vs EDCC')
-    print('== 3/3 figures')
-    for f in figs:
-        print(f'  {f}')
-    print(f'  {args.out}/paper/*.png, {args.out}/paper/metrics.json')
-    summary = {m: json.loads((args.out / 'graph' / m / 'metrics.json').read_text())
-               for m in ('tdpa', 'edcc')}
-    (args.out / 'graph' / 'metrics.json').write_text(json.dumps(
-        {'scenarios': {args.scenario: {m: d['scenarios'][args.scenario][m]
-                                       for m, d in summary.items()}}}, indent=2) + '\n')
+        bags.append(run_dir / 'bag')
+    print('== 3/3 analyze_bag on the bags just recorded', flush=True)
+    analyze_bag.main([*map(str, bags), '--out', str(args.out / 'graph')])
+    print(f'\nfigures: {args.out}/paper/*.png (the paper), {args.out}/graph/*.png '
+          f'(the graph, from its bags)')
     return 0
 
 

@@ -130,25 +130,3 @@ def figure(path: Path, curves: Sequence[Curve], panels: Sequence[str], title: st
     plt.close(fig)
     return path
 
-
-def curve_from_record(label: str, record: Any, surface: float, unit: str = 'm',
-                      color: str | None = None) -> Curve:
-    """A :class:`Curve` from a :class:`edcc_ros.core.records.RunRecord` (graph or bag)."""
-    return Curve(label=label, time=record.time, position=record.position,
-                 force=record.applied_force, energy=record.state['energy'],
-                 passivation_force=record.state['passivation_force'], surface=surface,
-                 unit=unit, color=color)
-
-
-def comparison_figures(out: Path, curves: Sequence[Curve], title: str) -> list[Path]:
-    """The paper's figure types for a set of runs: spatial plots and time plots."""
-    surface = curves[0].surface
-    deepest = max(float(np.max(c.position)) for c in curves)
-    depth = max(deepest - surface, 1e-9)
-    return [
-        figure(out / 'comparison_spatial.png', curves,
-               ('position_force', 'position_energy', 'stiffness'), title,
-               (surface - 0.3 * depth, deepest + 0.05 * depth)),
-        figure(out / 'comparison_time.png', curves, ('position_time', 'passivation_time'),
-               title),
-    ]

@@ -1,0 +1,36 @@
+"""A real lockstep run through the graph, recorded: the bag is the run (issue 4)."""
+
+import json
+
+from rosbags.rosbag2 import Reader
+
+from edcc_ros.tools.analyze_bag import main as analyze_bag_main
+from graph_helpers import run_experiment
+
+SAME = ('max_position_m', 'final_position_m', 'min_energy_j', 'max_energy_j',
+        'energy_at_first_exit_j', 'exited_after_first_contact', 'peak_passivation_force_n',
+        'passivation_samples', 'diverged', 'steps', 'symmetry_index')
+
+
+def test_a_recorded_lockstep_run_is_complete_and_its_bag_gives_its_metrics(tmp_path):
+    run = run_experiment(tmp_path / 'run', '--scenario', 'wall_800', '--method', 'tdpa',
+                         '--storage', 'sqlite3')
+    bag = tmp_path / 'run' / 'bag'
+    stamps: dict[str, list[int]] = {}
+    with Reader(bag) as reader:
+        for conn, t, raw in reader.messages():
+            stamps.setdefault(conn.topic, []).append(t)
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    steps = run['steps']
+    assert steps == 1000
+    # One joint state and one state per simulated step, and one command per step plus the
+    # passivation's last zero command at shutdown.
+    assert counts['/joint_states'] == steps
+    assert counts['/passivation/state'] == steps
+    assert counts['/effort_command'] in (steps, steps + 1)
+    out = tmp_path / 'analysis'
+    assert analyze_bag_main([str(bag), '--out', str(out), '--no-figures']) == 0
+    doc = json.loads((out / 'metrics.json').read_text())
+    from_bag = doc['scenarios']['wall_800']['tdpa']
+    for key in SAME:
+        assert from_bag[key] == run[key], key
