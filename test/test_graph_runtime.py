@@ -137,7 +137,7 @@ def test_bad_messages_are_dropped_counted_and_never_crash(ros):
         # A normal sample answered, then one whose stamp goes backwards.
         env_pub = ros.node.create_publisher(JointState, 'environment/effort', LOCKSTEP_QOS)
         ros.spin_until(lambda: env_pub.get_subscription_count() >= 1, 10, 'discovery')
-        pas._last_ns = 5_000
+        pas._observed_ns = 5_000
         js_pub.publish(js(1_000))
         ros.spin_until(lambda: pas.dropped['stale'] >= 1, 10, 'stale counted')
         # A command for a sample the device never published.
@@ -158,8 +158,11 @@ def test_bad_messages_are_dropped_counted_and_never_crash(ros):
 def test_run_experiment_drives_the_real_driver_against_the_emulator(tmp_path):
     m = run_experiment(tmp_path, '--device', 'emulator', '--scenario', 'pendulum',
                        '--method', 'edcc', '--duration', '1.0', timeout=120)
-    assert m['samples_published'] > 0
-    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
+    assert m['states_received'] > 100  # the loop closed through the real passivation
+    from rosbags.rosbag2 import Reader
+    with Reader(tmp_path / 'bag') as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts['/joint_states'] > 500 and counts['/effort_command'] > 100
     assert (tmp_path / 'device.npz').is_file()
     log = (tmp_path / 'emulator.log').read_text()
     received = int(re.search(r'received (\d+) commands', log)[1])

@@ -150,7 +150,8 @@ class Passivator:
 
     def step(self, position: float, velocity: float, surface: float, fc: float,
              applied_force_prev: float) -> float:
-        """Compute the controller force for sample k.
+        """Observe sample k and compute its controller force: :meth:`observe`, then
+        :meth:`control`.
 
         :param position: sampled coordinate x[k] [m or rad].
         :param velocity: its estimate dx/dt[k] [m/s or rad/s] (the one the device reports).
@@ -161,11 +162,30 @@ class Passivator:
             saturation and delay [N or N·m]; it feeds the observer (eq. 1).
         :returns: f[k] = f_c[k] + f_d[k], the force to apply (the actuator applies -f).
         """
+        self.observe(position, applied_force_prev)
+        return self.control(position, velocity, surface, fc)
+
+    def observe(self, position: float, applied_force_prev: float) -> float:
+        """Eq. 1 for sample k alone: add the work of the force applied over [k-1, k].
+
+        A real-time node calls this for *every* sample the device reports, even one it has
+        no time to answer, so the energy stays the exact work of the applied force.
+
+        :returns: E[k] [J].
+        """
+        self.energy = self.observer.update(position, applied_force_prev)
+        return self.energy
+
+    def control(self, position: float, velocity: float, surface: float, fc: float) -> float:
+        """Eqs. 3-10 for the last observed sample: record, predict, and add f_d.
+
+        :returns: f[k] = f_c[k] + f_d[k].
+        """
         if not (math.isfinite(velocity) and math.isfinite(surface) and math.isfinite(fc)):
             raise ValueError(f'passivation input must be finite: velocity={velocity!r}, '
                              f'surface={surface!r}, fc={fc!r}')
         dt = self.dt
-        energy = self.observer.update(position, applied_force_prev)
+        energy = self.energy
         error = surface - position
         memory = self.memory
         memory.record(error, energy)
@@ -215,7 +235,6 @@ class Passivator:
                 self.switch_limit_count += 1
         if fd != 0.0:
             self.passivation_count += 1
-        self.energy = energy
         self.predicted_energy = e_pred_energy
         self.reference_energy = ref
         self.revisit = memory.last_revisit

@@ -22,8 +22,8 @@ from std_srvs.srv import Trigger
 
 from edcc_ros.core.passivation import Guards, METHODS, Passivator, VARIANTS
 from edcc_ros.core.records import STATE_FIELDS
-from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, ParameterHelper, run,
-                                   sample_qos, stamp_ns)
+from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, observer_qos,
+                                   ParameterHelper, run, sample_qos, stamp_ns)
 
 #: Unmatched messages kept while waiting for their partner; older ones are discarded.
 _PENDING = 64
@@ -61,15 +61,21 @@ class PassivationNode(GraphNode):
                               self._make_guards(v), v['memory_resolution'],
                               v['memory_capacity'], v['command_delay'])
         self.joint_name: str = v['joint_name']
-        self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'unmatched': 0}
+        self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'superseded': 0,
+                                        'unmatched': 0}
         self.switches: list[tuple[int, str, str]] = []
-        self._js: dict[int, JointState] = {}
+        # Environment answers waiting for their joint state, and the newest joint state.
         self._env: dict[int, JointState] = {}
+        self._observed: JointState | None = None
+        self._observed_ns = -1
         self._last_ns = -1
         qos = sample_qos(v['mode'])
         self._cmd_pub = self.create_publisher(JointState, 'effort_command', qos)
         self._state_pub = self.create_publisher(JointState, '~/state', qos)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, qos)
+        # A deep queue in real time: every sample must reach the observer, even one that
+        # arrives too late to be answered.
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                 observer_qos(v['mode']))
         self.create_subscription(JointState, 'environment/effort', self._on_env, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._cmd = JointState()
@@ -122,47 +128,53 @@ class PassivationNode(GraphNode):
                 or not finite_list(msg.velocity) or not finite_list(msg.effort)):
             self._reject('malformed')
             return
-        self._arrive(stamp_ns(msg.header.stamp), msg, self._js, self._env)
+        ns = stamp_ns(msg.header.stamp)
+        if ns == self._observed_ns:
+            if ns == self._last_ns:
+                self._cmd_pub.publish(self._cmd)  # the device re-sent a sample we answered
+            return
+        if ns < self._observed_ns:
+            self._reject('stale')
+            return
+        if self._wait_for:
+            if self._state_pub.get_subscription_count() < self._wait_for:
+                return  # not yet: the device will send this sample again
+            self._wait_for = 0
+        # Every sample is observed, answered or not: the energy is the exact work of the
+        # effort the device applied over each interval it reports.
+        self.pas.observe(msg.position[0], -msg.effort[0])
+        self._observed_ns = ns
+        self._observed = msg
+        env = self._env.pop(ns, None)
+        if self._env:
+            for old in [s for s in self._env if s < ns]:
+                del self._env[old]
+                self._reject('superseded')
+        if env is not None:
+            self._control(ns, msg, env)
 
     def _on_env(self, msg: JointState) -> None:
         if (len(msg.position) != 1 or len(msg.effort) != 1 or not finite_list(msg.position)
                 or not finite_list(msg.effort)):
             self._reject('malformed')
             return
-        self._arrive(stamp_ns(msg.header.stamp), msg, self._env, self._js)
-
-    def _arrive(self, ns: int, msg: JointState, mine: dict[int, JointState],
-                other: dict[int, JointState]) -> None:
-        if ns == self._last_ns:
-            self._cmd_pub.publish(self._cmd)  # the device re-sent a sample we answered
-            return
-        if ns < self._last_ns:
-            self._reject('stale')
-            return
-        partner = other.pop(ns, None)
-        if partner is None:
-            mine[ns] = msg
-            if len(mine) > _PENDING:
-                del mine[min(mine)]
+        ns = stamp_ns(msg.header.stamp)
+        if ns == self._observed_ns and ns != self._last_ns and self._observed is not None:
+            self._control(ns, self._observed, msg)
+        elif ns > self._observed_ns:
+            self._env[ns] = msg  # its joint state is still on the way
+            if len(self._env) > _PENDING:
+                del self._env[min(self._env)]
                 self._reject('unmatched')
-            return
-        js, env = (msg, partner) if mine is self._js else (partner, msg)
-        if self._wait_for:
-            if self._state_pub.get_subscription_count() < self._wait_for:
-                return  # not yet: the device will send this sample again
-            self._wait_for = 0
-        self._step(ns, js, env)
+        elif ns != self._last_ns:
+            # The device has reported a newer sample: this answer would come too late.
+            self._reject('superseded')
 
-    def _step(self, ns: int, js: JointState, env: JointState) -> None:
+    def _control(self, ns: int, js: JointState, env: JointState) -> None:
         pas = self.pas
         fc = -env.effort[0]
-        f = pas.step(js.position[0], js.velocity[0], env.position[0], fc, -js.effort[0])
+        f = pas.control(js.position[0], js.velocity[0], env.position[0], fc)
         self._last_ns = ns
-        # Everything older than this sample can no longer be answered (usually nothing).
-        for pending in (self._js, self._env):
-            if pending:
-                for old in [s for s in pending if s <= ns]:
-                    del pending[old]
         if self._pending_switch:
             self._pending_switch = False
             self.switches.append((ns, pas.method, pas.variant))

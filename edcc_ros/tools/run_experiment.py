@@ -329,6 +329,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     metrics['wall_time_s'] = time.monotonic() - t0
     metrics['mode'] = args.mode
     metrics['samples_published'] = len(collector.joint_states)
+    metrics['states_received'] = len(collector.states)
     metrics['timing'] = collector.timing
     if not args.no_bag:
         metrics['bag'] = str(out / 'bag')
