@@ -246,10 +246,9 @@ def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
 def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     """driver + emulator + the real virtual_environment and passivation, in real time.
 
-    Passivity at the wall exits is measured and printed, not asserted: see
-    docs/device-driver.md, "Real-time passivity" (a one-sample transport delay already costs
-    EDCC about 2e-3 J per exit offline, and a loaded 2-core machine answers about half the
-    samples).
+    Passivity at the wall exits is measured and printed, not asserted: see the README,
+    "Real-time passivity on the emulator: not yet" (the delay varies between one and two
+    samples on two shared cores, which the delay-aware prediction cannot follow).
     """
     from edcc_ros.core.records import build_record
     from edcc_ros.graph import driver_parameters, scenario_parameters, write_params_file
