@@ -157,9 +157,10 @@ class GraphNode(Node):
         """Called once before the node is destroyed (publish a last zero command, close files)."""
 
 
-def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event) -> None:
+def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event,
+               executor_kind: str | None = None) -> None:
     """Spin ``nodes`` on one executor until ``stop`` is set, a node finishes, or shutdown."""
-    executor = make_executor()
+    executor = make_executor(executor_kind)
     for n in nodes:
         executor.add_node(n)
     try:
@@ -201,14 +202,20 @@ def apply_realtime_priority() -> int:
     return prio
 
 
-def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None) -> int:
+def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None,
+        executor_kind: str | None = None, loop_node: bool = True) -> int:
     """The ``main()`` of every executable: init, spin, and on SIGINT/SIGTERM or the end of the
     run call each node's ``on_shutdown`` *before* the context goes down (so a last zero
     command can still be published), then destroy and shut down. Exit code 0, no traceback.
+
+    :param executor_kind: ``events`` or ``single``; default from ``EDCC_ROS_EXECUTOR``.
+    :param loop_node: a node of the 1 kHz loop, which gets ``EDCC_ROS_RT_PRIORITY``;
+        observers (the recorder) stay at normal priority.
     """
     # rclpy's own handlers would shut the context down before we could publish zero torque.
     try:
-        apply_realtime_priority()
+        if loop_node:
+            apply_realtime_priority()
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -225,7 +232,7 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     try:
         for factory in factories:
             nodes.append(factory())
-        spin_nodes(nodes, stop)
+        spin_nodes(nodes, stop, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:

@@ -26,25 +26,21 @@ import importlib
 import math
 import os
 from pathlib import Path
-import signal
 import sys
-import threading
 import time
 from typing import Any, Callable
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterEvent, SetParametersResult)
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, ListParameters
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from edcc_ros.nodes.common import GraphNode, run
 
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness
 from rosbags.interfaces import QosReliability, QosTime
@@ -121,7 +117,7 @@ class _Snapshot:
     failed: bool = False
 
 
-class Recorder(Node):
+class Recorder(GraphNode):
     """Writes the configured topics into a rosbag2 bag (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -310,6 +306,11 @@ class Recorder(Node):
                 stamp = time.time_ns()
                 for node, known in self._known.items():
                     self._write_parameters(node, list(known.values()), stamp)
+
+    def on_shutdown(self) -> None:
+        self.close()
+        print(f'recorder: closed {self.path}: ' + ', '.join(
+            f'{k} {v}' for k, v in self.counts.items()), file=sys.stderr)
 
     def close(self) -> None:
         """Stop recording and close the bag (index and metadata.yaml written). Idempotent."""
@@ -512,40 +513,9 @@ class Recorder(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``recorder`` executable: record until SIGINT, SIGTERM or ``duration``; close the bag."""
-    # rclpy's own handlers would shut the context down at once; ours let close() first take
-    # what is still queued in the subscriptions.
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-
-    def _on_signal(signum: int, frame: object) -> None:
-        stop.set()
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    node: Recorder | None = None
-    code = 0
-    try:
-        node = Recorder()
-        # rclpy 7.1.6's EventsExecutor was measured here: it never delivered to subscriptions
-        # created after add_node and crashed on shutdown (SystemError), so not that one.
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # The timeout returns to Python regularly, so a signal is acted on within 0.1 s.
-        while rclpy.ok() and not node.finished and not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.close()
-            print(f'recorder: closed {node.path}: ' + ', '.join(
-                f'{k} {v}' for k, v in node.counts.items()), file=sys.stderr)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    # rclpy 7.1.6's EventsExecutor was measured here: it never delivered to subscriptions
+    # created after add_node and crashed on shutdown (SystemError), so not that one.
+    return run([Recorder], args, executor_kind='single', loop_node=False)
 
 
 if __name__ == '__main__':
