@@ -123,8 +123,9 @@ def ring_floor(steps: int, timeout: float, best_effort: bool = False) -> dict[st
 def run_graph(out: Path, args: Sequence[str], timeout: float,
               env: dict[str, str] | None = None) -> dict[str, Any]:
     """scripts/run_experiment in a process of its own (``env``: extra variables)."""
+    # --no-bag: the benchmark starts the recorder itself, only where it is measured.
     cmd = [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(out),
-           '--quiet', '--timeout', str(timeout), *args]
+           '--quiet', '--no-bag', '--timeout', str(timeout), *args]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 30,
                           env={**os.environ, **(env or {})})
     if proc.returncode != 0:
