@@ -38,7 +38,6 @@ setup(
     maintainer_email='maintainers@edcc-ros.invalid',
     description='EDCC and TDPA passivation for 1-DOF haptic devices, with ROS 2 nodes.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [f'{name} = {target}' for name, target in EXECUTABLES.items()],
     },
