@@ -41,7 +41,7 @@ from edcc_ros.core.metrics import first_contact_span
 from edcc_ros.core.records import build_record, METHOD_CODES, RunRecord, STATE_FIELDS
 from edcc_ros.core.records import VARIANT_CODES
 from edcc_ros.core.scenarios import SCENARIOS
-from edcc_ros.tools.plotting import Curve, figure
+from edcc_ros.tools.plotting import Curve, overview_and_timeline
 from edcc_ros.tools.reproduce_paper import table
 
 PARAMETER_EVENTS = '/parameter_events'
@@ -274,11 +274,8 @@ def write_figures(out: Path, runs: Sequence[BagRun]) -> list[Path]:
             styled.append((r, label, color))
         spatial = [_curve(r, True, lbl, c) for r, lbl, c in styled]
         timeline = [_curve(r, False, lbl, c) for r, lbl, c in styled]
-        written.append(figure(out / f'{scen}_overview.png', spatial,
-                              ('position_force', 'position_energy', 'stiffness'),
-                              f'{scen}: first press and release'))
-        written.append(figure(out / f'{scen}_timeline.png', timeline,
-                              ('position_time', 'passivation_time'), f'{scen}: over time'))
+        written += overview_and_timeline(out, scen, spatial, timeline,
+                                         'first press and release')
     return written
 
 

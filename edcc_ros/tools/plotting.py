@@ -8,6 +8,7 @@ no display is needed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -102,6 +103,28 @@ PANELS: dict[str, Callable[[Any, Sequence[Curve]], None]] = {
     'position_time': position_time,
     'passivation_time': passivation_time,
 }
+
+
+def format_value(v: Any, digits: int = 4) -> str:
+    """A table cell: '-' for None, yes/no for booleans, ``digits`` significant figures."""
+    if v is None:
+        return '-'
+    if isinstance(v, bool):
+        return 'yes' if v else 'no'
+    if isinstance(v, float):
+        return f'{v:.{digits}g}' if math.isfinite(v) else str(v)
+    return str(v)
+
+
+def overview_and_timeline(out: Path, scenario: str, spatial: Sequence[Curve],
+                          timeline: Sequence[Curve], title: str) -> list[Path]:
+    """The two per-scenario figures: the first press and release, and the run over time."""
+    return [
+        figure(out / f'{scenario}_overview.png', spatial,
+               ('position_force', 'position_energy', 'stiffness'), f'{scenario}: {title}'),
+        figure(out / f'{scenario}_timeline.png', timeline,
+               ('position_time', 'passivation_time'), f'{scenario}: over time'),
+    ]
 
 
 def figure(path: Path, curves: Sequence[Curve], panels: Sequence[str], title: str,

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 import sys
 import time
@@ -19,7 +18,7 @@ from typing import Any, Sequence
 from edcc_ros.core.metrics import compute_metrics, first_contact_span
 from edcc_ros.core.scenarios import get_scenario, PAPER_SCENARIOS
 from edcc_ros.core.simulation import simulate, Trajectory
-from edcc_ros.tools.plotting import Curve, figure
+from edcc_ros.tools.plotting import Curve, figure, format_value, overview_and_timeline
 
 METHODS = ('none', 'tdpa', 'edcc')
 FINE = 10  # points per sample for the continuous-penetration stiffness profile
@@ -102,22 +101,9 @@ def write_figures(out: Path, runs: dict[str, dict[str, Trajectory]]) -> list[Pat
     for scen, by_method in runs.items():
         curves = [curve(tr, True) for tr in by_method.values()]
         timeline = [curve(tr, False) for tr in by_method.values()]
-        written.append(figure(out / f'{scen}_overview.png', curves,
-                              ('position_force', 'position_energy', 'stiffness'),
-                              f'{scen}: {get_scenario(scen).description}'))
-        written.append(figure(out / f'{scen}_timeline.png', timeline,
-                              ('position_time', 'passivation_time'), f'{scen}: over time'))
+        written += overview_and_timeline(out, scen, curves, timeline,
+                                         get_scenario(scen).description)
     return written
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return '-'
-    if isinstance(v, bool):
-        return 'yes' if v else 'no'
-    if isinstance(v, float):
-        return f'{v:.4g}' if math.isfinite(v) else str(v)
-    return str(v)
 
 
 COLUMNS = (('max_position_m', 'max x [m]'), ('min_energy_j', 'min E [J]'),
@@ -131,7 +117,7 @@ def table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
     rows = [head]
     for scen, by_method in metrics.items():
         for method, m in by_method.items():
-            rows.append([scen, method] + [_fmt(m.get(key)) for key, _ in COLUMNS])
+            rows.append([scen, method] + [format_value(m.get(key)) for key, _ in COLUMNS])
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     return '\n'.join('  '.join(cell.ljust(w) for cell, w in zip(r, widths)) for r in rows)
 

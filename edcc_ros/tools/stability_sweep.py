@@ -33,6 +33,7 @@ import numpy as np
 
 from edcc_ros.core.stability import (EFFECTS, Effects, evaluate_point,
                                      largest_stable_stiffness, METHOD_VARIANTS, Protocol)
+from edcc_ros.tools.plotting import format_value
 
 METHODS = tuple(METHOD_VARIANTS)
 PASSIVATED = tuple(m for m in METHODS if m != 'none')
@@ -206,13 +207,7 @@ def summarize(doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def _fmt(v: Any) -> str:
-    if v is None:
-        return '-'
-    if isinstance(v, bool):
-        return 'yes' if v else 'no'
-    if isinstance(v, float):
-        return f'{v:.3g}'
-    return str(v)
+    return format_value(v, 3)
 
 
 def summary_table(summary: dict[str, Any]) -> str:
