@@ -4,6 +4,7 @@ The emulator runs in this process, so the test reads exactly what the device rec
 driver and the stand-in controller are their own processes, so SIGKILL and SIGINT are real.
 """
 
+import os
 import signal
 import subprocess
 import sys
@@ -49,10 +50,11 @@ class Procs:
         self.tmp = tmp_path
         self.procs = {}
 
-    def start(self, name, args):
+    def start(self, name, args, env=None):
         log = open(self.tmp / f'{name}.log', 'wb')
         self.procs[name] = subprocess.Popen([sys.executable, *args], stdout=log,
-                                            stderr=subprocess.STDOUT)
+                                            stderr=subprocess.STDOUT,
+                                            env={**os.environ, **(env or {})})
         return self.procs[name]
 
     def controller(self, name='controller', effort=0.5):
@@ -277,10 +279,11 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
         ros.node.create_subscription(
             JointState, 'passivation/state',
             lambda m: states.append((stamp_ns(m.header.stamp), list(m.position))), OBSERVER_QOS)
-        for name, module in (('virtual_environment', 'edcc_ros.nodes.virtual_environment'),
-                             ('passivation', 'edcc_ros.nodes.passivation'),
-                             ('driver', 'edcc_ros.nodes.device_driver')):
-            procs.start(name, ['-m', module, '--ros-args', '--params-file', str(pfile)])
+        # The loop's nodes in one process under SCHED_FIFO, as docs/performance.md
+        # recommends for real time (the priority is refused without root: normal then).
+        procs.start('loop', ['-m', 'edcc_ros.nodes.compose', 'virtual_environment',
+                             'passivation', 'device_driver', '--ros-args', '--params-file',
+                             str(pfile)], env={'EDCC_ROS_RT_PRIORITY': '20'})
         wait_for(ros, lambda: len(states) > 200 and len(js) > 200, 60, 'the loop closed')
         start_ns = states[-1][0]
         released_ns = time.time_ns()
@@ -290,13 +293,12 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
         wait_for(ros, lambda: diag.stamp_ns > released_ns, 10, 'diagnostics after release')
         s0 = int(diag.last['samples'])
         wait_for(ros, lambda: int(diag.last['samples']) >= s0 + 3000, 60, '3 s of motion')
-        for name in ('driver', 'passivation', 'virtual_environment', 'emulator'):
+        for name in ('loop', 'emulator'):
             procs.procs[name].send_signal(signal.SIGINT)
             assert procs.procs[name].wait(timeout=10) == 0, name
     finally:
         procs.stop_all()
-    for name in ('driver', 'passivation', 'virtual_environment'):
-        assert 'Traceback' not in procs.log(name), name
+    assert 'Traceback' not in procs.log('loop')
     import numpy as np
     rec = build_record([s for s in js if s[0] > start_ns], [s for s in states
                                                             if s[0] > start_ns])

@@ -19,7 +19,7 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv if args is None else args)
     split = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
     names, ros_args = argv[1:split], argv[split:]
-    specs = {s.name: s for s in load_graph()}
+    specs = {s.name: s for hw in (False, True) for s in load_graph(hardware=hw)}
     unknown = [n for n in names if n not in specs]
     if not names or unknown:
         print(f'usage: compose NODE... [--ros-args ...]; nodes: {", ".join(specs)}'
