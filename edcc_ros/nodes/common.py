@@ -81,6 +81,11 @@ def set_stamp(stamp: Time, ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
+def names_joint(names: Sequence[str], joint: str) -> bool:
+    """Whether a message's ``name`` field is exactly ``[joint]`` (no list built per sample)."""
+    return len(names) == 1 and names[0] == joint
+
+
 def finite_list(values: Sequence[float]) -> bool:
     return all(math.isfinite(v) for v in values)
 

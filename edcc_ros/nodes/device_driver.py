@@ -29,7 +29,7 @@ from std_srvs.srv import SetBool, Trigger
 from edcc_ros.core.device.conversion import DECODINGS, JointConversion
 from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
 from edcc_ros.drivers import backend_class, make_backend, parse_options
-from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, GraphNode, ParameterHelper,
+from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, GraphNode, names_joint, ParameterHelper,
                                    REALTIME_QOS, run, set_stamp, stamp_ns)
 
 #: Parameters that may change while running (all others are read-only).
@@ -208,7 +208,7 @@ class DeviceDriver(GraphNode):
 
     def _on_command(self, msg: JointState) -> None:
         if (len(msg.effort) != 1 or not math.isfinite(msg.effort[0])
-                or (msg.name and list(msg.name) != [self.joint_name])):
+                or (msg.name and not names_joint(msg.name, self.joint_name))):
             self.bad_commands += 1
             self.get_logger().warn('dropping malformed effort_command',
                                    throttle_duration_sec=1.0)

@@ -22,8 +22,9 @@ from std_srvs.srv import Trigger
 
 from edcc_ros.core.passivation import Guards, METHODS, Passivator, VARIANTS
 from edcc_ros.core.records import STATE_FIELDS
-from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, observer_qos,
-                                   ParameterHelper, run, sample_qos, stamp_ns)
+from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
+                                   observer_qos, ParameterHelper, run, sample_qos,
+                                   stamp_ns)
 
 #: Unmatched messages kept while waiting for their partner; older ones are discarded.
 _PENDING = 64
@@ -124,7 +125,7 @@ class PassivationNode(GraphNode):
 
     def _on_joint_state(self, msg: JointState) -> None:
         if (len(msg.position) != 1 or len(msg.velocity) != 1 or len(msg.effort) != 1
-                or list(msg.name) != [self.joint_name] or not finite_list(msg.position)
+                or not names_joint(msg.name, self.joint_name) or not finite_list(msg.position)
                 or not finite_list(msg.velocity) or not finite_list(msg.effort)):
             self._reject('malformed')
             return

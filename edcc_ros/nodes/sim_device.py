@@ -32,7 +32,8 @@ from sensor_msgs.msg import JointState
 from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant, SimulatedDevice
 from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
 from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, finite_list, GraphNode, MODES,
-                                   ParameterHelper, run, sample_qos, set_stamp, stamp_ns)
+                                   names_joint, ParameterHelper, run, sample_qos, set_stamp,
+                                   stamp_ns)
 
 #: Plant parameters of sim_device and the scenario field each defaults from.
 _LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')
@@ -212,7 +213,7 @@ class SimDevice(GraphNode):
 
     def _valid_command(self, msg: JointState) -> float | None:
         if (len(msg.effort) != 1 or not finite_list(msg.effort)
-                or (msg.name and list(msg.name) != [self.joint_name])):
+                or (msg.name and not names_joint(msg.name, self.joint_name))):
             self.bad_commands += 1
             self.get_logger().warn('dropping malformed effort_command', throttle_duration_sec=1.0)
             return None
@@ -238,12 +239,17 @@ class SimDevice(GraphNode):
                 self.get_logger().warn('command for an unknown sample dropped',
                                        throttle_duration_sec=1.0)
             return  # a duplicate answer to a resent sample: already applied
+        if self._advance(effort):
+            self._publish_sample()
+
+    def _advance(self, effort: float) -> bool:
+        """Apply ``effort`` for one sample; False once the run's duration is reached."""
         self.applied = self.device.write(effort)
         self.k += 1
         if self.steps >= 0 and self.k >= self.steps:
             self.finished = True
-            return
-        self._publish_sample()
+            return False
+        return True
 
     def _realtime_loop(self) -> None:
         period_ns = int(round(self.dt * 1e9))
@@ -270,10 +276,7 @@ class SimDevice(GraphNode):
                         if cmd[0] != waiting:
                             self.late += 1  # the answer to this sample missed its deadline
                         effort = cmd[1]  # the latest command received by the deadline
-                    self.applied = self.device.write(effort)
-                    self.k += 1
-                    if self.steps >= 0 and self.k >= self.steps:
-                        self.finished = True
+                    if not self._advance(effort):
                         break
                 self._publish_sample()
                 if self.finished:

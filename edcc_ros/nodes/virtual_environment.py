@@ -15,8 +15,8 @@ from typing import Any
 from sensor_msgs.msg import JointState
 
 from edcc_ros.core.environments import make_environment, REGISTRY
-from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, ParameterHelper, run,
-                                   sample_qos)
+from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
+                                   ParameterHelper, run, sample_qos)
 
 
 class VirtualEnvironment(GraphNode):
@@ -66,7 +66,7 @@ class VirtualEnvironment(GraphNode):
     def _on_joint_state(self, msg: JointState) -> None:
         if (len(msg.position) != 1 or len(msg.velocity) != 1
                 or not finite_list(msg.position) or not finite_list(msg.velocity)
-                or list(msg.name) != [self.joint_name]):
+                or not names_joint(msg.name, self.joint_name)):
             self.dropped += 1
             self.get_logger().warn('dropping malformed joint state', throttle_duration_sec=1.0)
             return
