@@ -174,7 +174,10 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     ticks = rec[first_zero].tick - rec[fresh].tick
     print(f'last fresh command to first zero: {delay * 1e3:.2f} ms, {ticks} device samples')
     assert rec[fresh].time < t_kill + TIMEOUT and all(map(active, rec[fresh:first_zero]))
-    assert delay <= TIMEOUT + DT
+    # Counted on the device's own sample clock, the one "one sample" refers to: the emulated
+    # device's ticks can run a little late against the wall clock on a shared machine (seen
+    # once: 100 ticks took 101.2 ms).
+    assert ticks <= round(TIMEOUT / DT) + 1
     after = [r for r in rec if r.time > rec[first_zero].time]
     assert not any(active(r) for r in after if r.time < t_reset)
     assert any(active(r) for r in after if r.time > t_reset)
