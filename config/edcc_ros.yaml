@@ -52,7 +52,12 @@ passivation:
     max_force: 0.0              # [N or N·m]; 0 no cap
     memory_resolution: 0.0      # [m or rad]
     memory_capacity: 1000000
-    command_delay: 0            # [samples] between a command and its effect (1 on hardware)
+    command_delay: 0            # [samples] between a command and its effect; with
+                                # device_driver: its command_delay (2)
+    unanswered: hold            # hold | zero (device_driver with timed commands)
+    prediction: velocity        # velocity (eq. 8) | acceleration (with device_driver)
+    max_effort: 0.0             # [N·m or N] actuator limit the prediction uses; 0 none
+                                # (with device_driver: its max_effort)
     wait_for_subscribers: 0
 device_driver:                  # real hardware (docs/device-driver.md); replaces sim_device
   ros__parameters:
@@ -77,3 +82,5 @@ device_driver:                  # real hardware (docs/device-driver.md); replace
     link_timeout: 0.1           # [s] no sample for this long is a link error
     reconnect_period: 0.5       # [s]
     auto_enable: false          # enable at the first connection only
+    command_delay: 2            # [samples] timed commands: the answer to sample k acts over
+                                # [k+2, k+3] exactly (0: held); set the passivation's to match

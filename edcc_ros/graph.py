@@ -66,6 +66,30 @@ def driver_parameters(scenario: Scenario, port: str, auto_enable: bool) -> dict[
             'velocity_cutoff_hz': scenario.velocity_cutoff_hz}
 
 
+#: The timed-command delay the graph uses with device_driver [samples]: the command answering
+#: device sample k acts over [k+2, k+3], so the host has one whole period (after the next
+#: sample) as slack. Measured on the emulator: docs/device-driver.md, "Timed commands".
+HARDWARE_COMMAND_DELAY = 2
+
+
+def use_hardware(params: dict[str, dict[str, Any]], scenario: Scenario, port: str,
+                 auto_enable: bool, command_delay: int = HARDWARE_COMMAND_DELAY) -> None:
+    """Point ``params`` (from :func:`scenario_parameters`) at ``device_driver`` on ``port``.
+
+    The driver's and the passivation's ``command_delay`` must be the same D: the driver makes
+    the delay D exactly (timed commands) and the passivation predicts across it, knowing that
+    a sample it does not answer in time gets zero force, with the driver's effort limit, and
+    at constant acceleration (over D + 1 samples the velocity at a stiff wall changes a lot).
+    """
+    driver = driver_parameters(scenario, port, auto_enable)
+    driver['command_delay'] = command_delay
+    params.setdefault('device_driver', {}).update(driver)
+    params['passivation']['command_delay'] = command_delay
+    params['passivation']['unanswered'] = 'zero' if command_delay else 'hold'
+    params['passivation']['max_effort'] = float(driver['max_effort'])
+    params['passivation']['prediction'] = 'acceleration' if command_delay else 'velocity'
+
+
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:
     """``{node: {param: value}}`` from config/edcc_ros.yaml."""
     doc = yaml.safe_load((path or config_dir() / 'edcc_ros.yaml').read_text())

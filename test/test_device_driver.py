@@ -111,8 +111,9 @@ class Diagnostics:
 def read_log(path):
     """The emulator's CSV log of the commands it received."""
     rows = path.read_text().splitlines()[1:]
-    return [CommandRecord(int(t), float(tm), int(q), bool(int(e)), int(c))
-            for t, tm, q, e, c in (r.split(',') for r in rows)]
+    return [CommandRecord(int(t), float(tm), int(q), bool(int(e)), int(c), int(at),
+                          bool(int(late)))
+            for t, tm, q, e, c, at, late in (r.split(',') for r in rows)]
 
 
 def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sample(
@@ -251,12 +252,16 @@ def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
 def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     """driver + emulator + the real virtual_environment and passivation, in real time.
 
-    Passivity at the wall exits is measured and printed, not asserted: see the README,
-    "Real-time passivity on the emulator: not yet" (the delay varies between one and two
-    samples on two shared cores, which the delay-aware prediction cannot follow).
+    The interaction must stay passive: at every exit from the wall the energy absorbed (from
+    the device's own record of applied effort and encoder positions) is not below zero by more
+    than one encoder count of travel under the full effort limit, 2 N·m x 1.53e-4 rad =
+    0.31 mJ. With a delay of D samples the last force of a contact acts D samples after the
+    exit, so the energy is taken there. For scale: the fall brings 23 mJ into the wall, and
+    with held instead of timed commands exits reached -0.5 to -34 mJ here.
     """
     from edcc_ros.core.records import build_record
-    from edcc_ros.graph import driver_parameters, scenario_parameters, write_params_file
+    from edcc_ros.graph import (HARDWARE_COMMAND_DELAY, scenario_parameters, use_hardware,
+                                write_params_file)
     from edcc_ros.nodes.common import OBSERVER_QOS, stamp_ns
     diag = Diagnostics(ros)
     sc = get_scenario('pendulum')
@@ -264,15 +269,14 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     # Its own process, so that its clock does not share a GIL with this test's collector.
     port = str(tmp_path / 'device')
     emu = procs.start('emulator', [str(ROOT / 'scripts' / 'device_emulator'), '--link', port,
-                                   '--hold', '--record', str(tmp_path / 'device.npz')])
+                                   '--hold', '--record', str(tmp_path / 'device.npz'),
+                                   '--log', str(tmp_path / 'commands.csv')])
     try:
         params = scenario_parameters(sc, 'edcc', mode='realtime')
         params['passivation']['wait_for_subscribers'] = 1
-        # The driver sends a command at the device's next sample or, when the command is
-        # late, the one after: predicting across 2 samples covers both (over-predicting
-        # only dissipates a little more).
-        params['passivation']['command_delay'] = 2
-        params['device_driver'] = driver_parameters(sc, port, auto_enable=True)
+        # Timed commands: each acts over exactly the interval two samples after the one it
+        # answers, or never (zero force there).
+        use_hardware(params, sc, port, auto_enable=True)
         pfile = write_params_file(tmp_path / 'params.yaml', params)
         js, states = [], []
         ros.node.create_subscription(
@@ -319,11 +323,23 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     x, energy = device['position'], device['energy']
     n = len(x)
     inside = x > sc.surface
-    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1
+    # The contact's energy once its last force has acted: the answer to the last sample
+    # inside the wall (exit - 1) acts over [exit - 1 + D, exit + D].
+    delay = HARDWARE_COMMAND_DELAY
+    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + delay
+    exits = exits[exits < n]
+    d = diag.last
     print(f'end to end: device {n} samples, max penetration {x.max() - sc.surface:.4f} rad, '
-          f'{len(exits)} wall exits, energy there {np.round(energy[exits], 4)} J (min over '
-          f'the run {energy.min():.3g} J); passivation answered {rec.steps} samples; '
-          f'watchdog trips {diag.last["watchdog_trips"]}, late commands '
-          f'{diag.last["late_commands"]}')
+          f'{len(exits)} wall exits, energy there '
+          f'[{" ".join(f"{e * 1e3:+.4f}" for e in energy[exits])}] mJ (min '
+          f'over the run {energy.min() * 1e3:.3g} mJ); passivation answered {rec.steps} '
+          f'samples; device intervals without a timed command {d["device_missed"]}, missed '
+          f'deadlines {d["missed_deadlines"]}, watchdog trips {d["watchdog_trips"]}')
     assert n >= 3000 and x.max() > sc.surface
     assert len(energy) == n and np.all(np.isfinite(energy))
+    tolerance = conv.resolution * conv.max_effort
+    assert tolerance == pytest.approx(3.07e-4, rel=1e-2)
+    # The pendulum falls back onto the wall again and again: several exits to check.
+    assert len(exits) >= 3
+    assert energy[exits].min() >= -tolerance, energy[exits]
+    assert int(d['watchdog_trips']) == 0

@@ -10,7 +10,7 @@ from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, crc16_cc
                                            DEVICE_RECEIVES, encode_command, encode_frame,
                                            encode_hello, encode_sample, FrameDecoder, HELLO,
                                            Hello, HOST_RECEIVES, Sample, SAMPLE,
-                                           SequenceTracker, SYNC)
+                                           samples_ahead, SequenceTracker, SYNC)
 from edcc_ros.drivers.serial_backend import SerialBackend, to_wire
 import pytest
 
@@ -45,6 +45,18 @@ def test_frames_round_trip_byte_by_byte():
     assert t == COMMAND
     c = decode_command(payload)
     assert (c.seq, c.enable, c.command) == (70000 & 0xFFFF, True, COMMAND_FULL_SCALE)
+    assert not c.timed and c.apply_at == 0
+    # A timed command names the sample it acts at (mod 2^16); it is never clipped longer.
+    dev.feed(encode_command(5, True, -123, apply_at=65537))
+    c = decode_command(dev.next_frame()[1])
+    assert (c.seq, c.enable, c.command, c.timed, c.apply_at) == (5, True, -123, True, 1)
+
+
+def test_samples_ahead_wraps():
+    assert samples_ahead(1, 65535) == 2
+    assert samples_ahead(65535, 1) == -2
+    assert samples_ahead(7, 7) == 0
+    assert samples_ahead(0x8000, 0) == -0x8000 and samples_ahead(0x7FFF, 0) == 0x7FFF
 
 
 def test_sequence_tracker_counts_repeats_and_skips_across_wrap():
@@ -269,9 +281,9 @@ def test_handshake_with_the_emulator_refuses_a_wrong_version_or_period(tmp_path)
     from edcc_ros.tools.device_emulator import DeviceEmulator
     sc = get_scenario('pendulum')
     conv = conversion_for(sc.resolution, sc.max_effort)
-    for version, period, expect in ((2, 1e-3, 'protocol version 2'),
-                                    (1, 2e-3, 'device samples every 1000 us'),
-                                    (1, 1e-3, None)):
+    for version, period, expect in ((1, 1e-3, 'protocol version 1'),
+                                    (2, 2e-3, 'device samples every 1000 us'),
+                                    (2, 1e-3, None)):
         emu = DeviceEmulator(sc.make_plant(), conv, str(tmp_path / f'dev{version}{period}'),
                              version=version)
         emu.open_port()
@@ -279,7 +291,7 @@ def test_handshake_with_the_emulator_refuses_a_wrong_version_or_period(tmp_path)
         backend = SerialBackend(emu.port, handshake_timeout='2.0')
         try:
             if expect is None:
-                assert 'protocol v1' in backend.open(period, 0.1)
+                assert 'protocol v2' in backend.open(period, 0.1)
                 assert backend.read_sample(1.0) is not None
             else:
                 with pytest.raises(LinkError, match=expect):
@@ -287,3 +299,53 @@ def test_handshake_with_the_emulator_refuses_a_wrong_version_or_period(tmp_path)
         finally:
             backend.close()
             emu.stop()
+
+
+def test_emulator_applies_timed_commands_at_their_sample_only(tmp_path):
+    """The device side of timed commands, over the pty: exactly the named interval, zero
+    (and MISSED) where none is due, LATE for one whose sample has passed, and an untimed
+    command overriding the timed ones still waiting."""
+    from edcc_ros.core.device.conversion import conversion_for
+    from edcc_ros.core.device.protocol import STATUS_LATE, STATUS_MISSED
+    from edcc_ros.core.scenarios import get_scenario
+    from edcc_ros.tools.device_emulator import DeviceEmulator
+    sc = get_scenario('pendulum')
+    emu = DeviceEmulator(sc.make_plant(), conversion_for(sc.resolution, sc.max_effort),
+                         str(tmp_path / 'dev'), hold=True, default_watchdog_ms=1000)
+    emu.open_port()
+    emu.start()
+    backend = SerialBackend(emu.port, handshake_timeout='2.0')
+    try:
+        backend.open(1e-3, 1.0)
+        backend.write_command(True, 0.0)
+        seen = {}
+
+        def read_until(seq):
+            while True:
+                s = backend.read_sample(1.0)
+                assert s is not None
+                seen[s.seq] = s
+                if s.seq >= seq:
+                    return s
+        s = read_until(3)
+        # Five samples ahead leaves 4 ms of slack on a loaded machine.
+        at = s.seq + 5
+        backend.write_command(True, 0.5, at)
+        backend.write_command(True, -0.25, at + 1)
+        backend.write_command(True, 0.9, s.seq)           # that sample has passed: late
+        read_until(at + 3)
+        wire = [round(seen[k].applied * COMMAND_FULL_SCALE) for k in range(at, at + 4)]
+        # Sample k reports the interval [k-1, k].
+        assert wire == [0, to_wire(0.5), to_wire(-0.25), 0]
+        assert seen[at + 3].status & STATUS_MISSED and not seen[at + 2].status & STATUS_MISSED
+        assert any(seen[k].status & STATUS_LATE for k in seen) and emu.late == 1
+        s = read_until(at + 4)
+        at = s.seq + 5
+        backend.write_command(True, 0.5, at)
+        backend.write_command(True, 0.125)                 # untimed: held, drops the timed
+        read_until(at + 2)
+        assert [round(seen[k].applied * COMMAND_FULL_SCALE) for k in (at + 1, at + 2)] == \
+            [to_wire(0.125)] * 2
+    finally:
+        backend.close()
+        emu.stop()

@@ -14,10 +14,19 @@ MS = 1_000_000
 
 
 class MemoryBackend(Backend):
-    """A device that applies what it is sent at the next sample, recording every command."""
+    """A device that applies what it is sent at the next sample, recording every command.
+
+    Timed commands as docs/serial-protocol.md specifies: one acts over exactly the interval
+    from the sample it names; in timed mode an interval without one gets zero.
+    """
+
+    timed_commands = True
 
     def __init__(self, port='mem', baudrate=0):
         self.sent = []            # (enable, command)
+        self.sent_at = []         # apply_at of each, -1 if untimed
+        self.pending = {}
+        self.timed = False
         self.opened = 0
         self.present = True
         self.counts = 0
@@ -39,14 +48,23 @@ class MemoryBackend(Backend):
             raise LinkError('port vanished')
         enable, cmd = self.sent[-1] if self.sent else (False, 0.0)
         s = DeviceSample(self.seq, self.seq * 1000, self.counts, self._applied, self.status)
+        if self.timed:
+            enable, cmd = self.pending.pop(self.seq, (False, 0.0))
         self._applied = cmd if enable else 0.0
         self.seq += 1
         return s
 
-    def write_command(self, enable, command):
+    def write_command(self, enable, command, apply_at=-1):
         if not self.present:
             raise LinkError('port vanished')
         self.sent.append((enable, command))
+        self.sent_at.append(apply_at)
+        self.timed = apply_at >= 0
+        if self.timed:
+            if apply_at >= self.seq:          # self.seq: the next sample's number
+                self.pending[apply_at] = (enable, command)
+        else:
+            self.pending.clear()
 
     def close(self):
         pass
@@ -266,3 +284,44 @@ def test_backend_selection():
         make_backend('serial', 'p', 1, 'colour=blue')
     with pytest.raises(ValueError):
         parse_options('novalue')
+
+
+def test_timed_commands_act_exactly_two_samples_later_or_not_at_all():
+    rig = Rig(command_delay=2, command_timeout=1.0)
+    be, core = rig.backend, rig.core
+
+    def sample():
+        r = rig.sample()           # the Reading is reused: keep copies
+        return r.stamp_ns, r.effort
+    k0, e0 = sample()
+    assert be.sent_at[-1] == -1                   # enabled, no command yet: an untimed zero
+    core.on_command(k0, 1.0)                      # answers sample 0: acts over [2, 3]
+    assert be.sent_at[-1] == 2 and be.sent[-1] == (True, pytest.approx(0.4))
+    n = len(be.sent)
+    k1, e1 = sample()                             # sample 1, not answered in time
+    assert len(be.sent) == n                      # no held re-send of a stale command
+    k2, e2 = sample()
+    core.on_command(k1, 2.0)                      # late, but [3, 4] has not begun: sent
+    assert be.sent_at[-1] == 3
+    efforts = [e0, e1, e2] + [sample()[1] for _ in range(3)]
+    # Sample k reports [k-1, k]: 1 N·m over [2, 3], 2 N·m over [3, 4], zero where no command
+    # was due (sample 2's answer never came).
+    assert efforts == [0.0, 0.0, 0.0, pytest.approx(1.0), pytest.approx(2.0), 0.0]
+    k6, _ = sample()
+    sample()
+    sample()                                      # the device has sampled 8 = 6 + 2
+    n = len(be.sent)
+    core.on_command(k6, 1.0)
+    assert len(be.sent) == n and core.status()['missed_deadlines'] == 1
+    core.set_enabled(False)                       # untimed zero: drops what is waiting
+    assert be.sent_at[-1] == -1 and be.sent[-1] == (False, 0.0) and not be.pending
+
+
+def test_command_delay_needs_a_backend_with_timed_commands():
+    class Untimed(MemoryBackend):
+        timed_commands = False
+    with pytest.raises(ValueError, match='timed commands'):
+        DriverCore(Untimed(), JointConversion(), DriverConfig(command_delay=1))
+    with pytest.raises(ValueError, match='command_delay'):
+        DriverConfig(command_delay=9)
+

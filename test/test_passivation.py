@@ -190,3 +190,53 @@ def test_a_delay_aware_prediction_restores_passivity_across_a_transport_delay():
     tr = simulate(sc, 'edcc')
     c, ex = first_contact_span(tr.position - tr.surface)
     assert tr.energy[ex] > -1e-6
+
+
+@pytest.mark.parametrize('unanswered, in_flight', [('zero', 1.0 + 0.0), ('hold', 1.0 + 1.0)])
+def test_an_unanswered_sample_keeps_its_slot_in_the_delay_line(unanswered, in_flight):
+    """With a delay of 2, sample 1 observed but not answered still acts, over [3, 4]: with
+    zero force on a device with timed commands, with the force before it on one that holds."""
+    dt, v = 1e-3, 0.5
+    p = Passivator(dt, 'none', command_delay=2, unanswered=unanswered)
+    p.step(0.0, v, 1.0, 1.0, 0.0)                 # f[0] = 1 acts over [2, 3]
+    p.observe(v * dt, 0.0)                        # sample 1: no time to answer it
+    p.observe(2 * v * dt, 0.0)
+    p.control(2 * v * dt, v, 1.0, 3.0)
+    assert p.predicted_energy == pytest.approx(p.energy + (in_flight + 3.0) * v * dt)
+    with pytest.raises(ValueError, match='unanswered'):
+        Passivator(dt, unanswered='drop')
+
+
+def test_with_an_effort_limit_the_prediction_uses_the_force_the_actuator_can_apply():
+    """A saturated force in flight must count as what the actuator applies: counted at its
+    commanded 5 N·m it would promise 2.5 times the absorption the 2 N·m limit delivers."""
+    dt, v = 1e-3, 0.5
+    p = Passivator(dt, 'none', command_delay=1, max_effort=2.0)
+    assert p.step(0.0, v, 1.0, 5.0, 0.0) == 2.0          # f_c beyond the limit: clipped
+    p.step(v * dt, v, 1.0, 1.0, 2.0)
+    assert p.predicted_energy == pytest.approx(p.energy + (2.0 + 1.0) * v * dt)
+    unlimited = Passivator(dt, 'none', command_delay=1)
+    assert unlimited.step(0.0, v, 1.0, 5.0, 0.0) == 5.0   # the paper's controller: no limit
+    with pytest.raises(ValueError, match='max_effort'):
+        Passivator(dt, max_effort=0.0)
+
+
+def test_acceleration_prediction_is_exact_for_constant_acceleration():
+    """Across a delay of one sample: the force in flight over [k, k+1] and f_c over
+    [k+1, k+2], on the displacements a constant acceleration really gives."""
+    dt, a = 1e-3, 800.0
+
+    def x(k):
+        return 0.5 * a * (k * dt) ** 2
+    p = Passivator(dt, 'none', command_delay=1, prediction='acceleration')
+    for k in range(4):
+        p.step(x(k), (x(k) - x(k - 1)) / dt, 1.0, 2.0, 0.0)   # f = 2 goes in flight
+    k = 4
+    p.observe(x(k), 0.0)
+    p.control(x(k), (x(k) - x(k - 1)) / dt, 1.0, 1.0)
+    exact = p.energy + 2.0 * (x(k + 1) - x(k)) + 1.0 * (x(k + 2) - x(k + 1))
+    assert p.predicted_energy == pytest.approx(exact, rel=1e-9)
+    q = Passivator(dt, 'none', command_delay=1)             # eq. 8: constant velocity
+    for k in range(5):
+        q.step(x(k), (x(k) - x(k - 1)) / dt, 1.0, 2.0 if k < 4 else 1.0, 0.0)
+    assert q.predicted_energy != pytest.approx(exact, rel=1e-3)

@@ -14,7 +14,7 @@ def test_nodes_grouped_in_one_process_still_equal_the_core(tmp_path):
     assert_matches_core(tmp_path, metrics, 'wall_18k', 'edcc')
     # One process ran both nodes; its log holds both nodes' last words.
     log = (tmp_path / 'virtual_environment+passivation.log').read_text()
-    assert 'finished after 1000 samples' in log
+    assert 'observed 1000 samples, answered 1000' in log
     assert set(metrics['cpu_percent']) == {'sim_device', 'virtual_environment+passivation',
                                            'runner', 'recorder'}
 

@@ -35,7 +35,24 @@ Transport delay (an extension; the paper assumes none): with ``command_delay = d
 the force computed at k acts over [k+d, k+d+1], and the d forces already sent act first. The
 prediction then runs d+1 samples ahead at constant velocity: ``e_pred = e + (d+1) de/dt dt``
 and ``E_pred = E + (f[k-d] + ... + f[k-1] + f_c) v dt``, and f_d is sized, as in eq. 10, for
-the one sample it acts on. ``d = 0`` is exactly the paper's eq. 8.
+the one sample it acts on. ``d = 0`` is exactly the paper's eq. 8. A sample that is observed
+but not answered (a real-time node fell behind) still occupies its slot: with
+``unanswered='zero'`` the device applies zero over its interval (``device_driver`` with timed
+commands), with ``'hold'`` the previous force (a device that holds the newest command).
+
+Acceleration in the prediction (an extension): with ``prediction='acceleration'`` the d+1
+intervals ahead are predicted at constant acceleration, ``a`` being the second difference of
+the last three observed positions: interval j (0 = [k, k+1]) moves ``dt (v + a dt (j+1))``,
+and f_d is sized for the displacement of the one it acts on. Across two samples of delay into
+a stiff wall the velocity changes by a large fraction within the horizon, and a constant-
+velocity prediction then under-estimates the energy the wall returns. ``'velocity'`` (the
+default) is eq. 8.
+
+Actuator saturation (an extension): with ``max_effort`` finite, the controller predicts with
+the forces the actuator can apply. ``f_c`` is clipped to ``±max_effort`` before eq. 8, and
+``f`` (returned, and kept in the delay line) after eq. 10. Otherwise a saturated force in
+flight counts as absorbing more energy than it will, and the next forces may return energy
+the wall never took. ``inf`` (the default) is the paper's controller.
 
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
@@ -52,6 +69,10 @@ from edcc_ros.core.validation import choice, non_negative, positive, positive_or
 
 METHODS = ('none', 'tdpa', 'edcc')
 VARIANTS = ('dissipative', 'strict', 'passive')
+#: What a device applies over the interval of a sample the controller did not answer.
+UNANSWERED = ('hold', 'zero')
+#: How the motion over the prediction horizon is extrapolated.
+PREDICTIONS = ('velocity', 'acceleration')
 
 
 @dataclass(frozen=True)
@@ -90,12 +111,18 @@ class Passivator:
                  'reference_energy', 'predicted_energy', 'passivation_force', 'revisit',
                  'velocity_guard_count', 'force_guard_count', 'switch_limit_count',
                  'passivation_count', 'steps', '_switch_pending', '_mode', 'command_delay',
-                 '_in_flight', '_slot')
+                 '_in_flight', '_slot', 'unanswered', '_answered', 'max_effort',
+                 'prediction', '_x1', '_x2', '_seen', 'acceleration')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
-                 memory_capacity: int = 1_000_000, command_delay: int = 0) -> None:
+                 memory_capacity: int = 1_000_000, command_delay: int = 0,
+                 unanswered: str = 'hold', max_effort: float = math.inf,
+                 prediction: str = 'velocity') -> None:
         self.dt = positive('time step dt', dt)
+        self.prediction = choice('prediction', prediction, PREDICTIONS)
+        self.max_effort = positive_or_inf('max_effort', max_effort)
+        self.unanswered = choice('unanswered', unanswered, UNANSWERED)
         if not 0 <= command_delay <= 100:
             raise ValueError(f'command_delay must be 0..100 samples, got {command_delay!r}')
         self.command_delay = int(command_delay)
@@ -129,6 +156,10 @@ class Passivator:
         for i in range(self.command_delay):
             self._in_flight[i] = 0.0
         self._slot = 0
+        self._answered = True
+        self._x1 = self._x2 = 0.0
+        self._seen = 0
+        self.acceleration = 0.0
 
     def set_method(self, method: str, variant: str | None = None) -> None:
         """Switch method (and variant) from the next sample on.
@@ -174,6 +205,21 @@ class Passivator:
         :returns: E[k] [J].
         """
         self.energy = self.observer.update(position, applied_force_prev)
+        if self._seen >= 2:
+            self.acceleration = (position - 2.0 * self._x1 + self._x2) / (self.dt * self.dt)
+        else:
+            self._seen += 1
+        self._x2, self._x1 = self._x1, position
+        delay = self.command_delay
+        if delay:
+            if not self._answered:
+                # The previous sample got no answer: its slot acts anyway, with zero or the
+                # force held before it.
+                slot = self._slot
+                self._in_flight[slot] = (0.0 if self.unanswered == 'zero'
+                                         else self._in_flight[(slot - 1) % delay])
+                self._slot = (slot + 1) % delay
+            self._answered = False
         return self.energy
 
     def control(self, position: float, velocity: float, surface: float, fc: float) -> float:
@@ -185,13 +231,31 @@ class Passivator:
             raise ValueError(f'passivation input must be finite: velocity={velocity!r}, '
                              f'surface={surface!r}, fc={fc!r}')
         dt = self.dt
+        limit = self.max_effort
+        if fc > limit:
+            fc = limit
+        elif fc < -limit:
+            fc = -limit
         energy = self.energy
         error = surface - position
         memory = self.memory
         memory.record(error, energy)
         power_dt = velocity * dt
         delay = self.command_delay
-        if delay:
+        if self.prediction == 'acceleration':
+            a_dt = self.acceleration * dt
+            in_flight = self._in_flight
+            slot = self._slot
+            travel = 0.0
+            e_pred_energy = energy
+            for j in range(delay):
+                dx = dt * (velocity + a_dt * (j + 1))
+                e_pred_energy += in_flight[(slot + j) % delay] * dx
+                travel += dx
+            power_dt = dt * (velocity + a_dt * (delay + 1))
+            e_pred = error - travel - power_dt
+            e_pred_energy += fc * power_dt
+        elif delay:
             e_pred = error - (delay + 1) * power_dt
             e_pred_energy = energy + (sum(self._in_flight) + fc) * power_dt
         else:
@@ -215,7 +279,7 @@ class Passivator:
         fd = 0.0
         if violated:
             guards = self.guards
-            if abs(velocity) < guards.velocity_threshold:
+            if abs(power_dt) < guards.velocity_threshold * dt:
                 self.velocity_guard_count += 1
             else:
                 fd = -(e_pred_energy - ref) / power_dt
@@ -241,9 +305,14 @@ class Passivator:
         self.passivation_force = fd
         self.steps += 1
         f = fc + fd
+        if f > limit:
+            f = limit
+        elif f < -limit:
+            f = -limit
         if delay:
             self._in_flight[self._slot] = f
             self._slot = (self._slot + 1) % delay
+            self._answered = True
         return f
 
 

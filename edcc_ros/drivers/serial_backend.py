@@ -48,6 +48,8 @@ class SerialBackend(Backend):
         object needs ``read``, ``write``, ``in_waiting``, ``reset_input_buffer``, ``close``.
     """
 
+    timed_commands = True
+
     def __init__(self, port: str, baudrate: int = 1_000_000, handshake_timeout: str = '0.5',
                  serial_factory: Callable[[str, int], Any] | None = None) -> None:
         self.port = port
@@ -156,8 +158,8 @@ class SerialBackend(Backend):
                 return None
             self._read_some()
 
-    def write_command(self, enable: bool, command: float) -> None:
-        frame = encode_command(self._seq, enable, to_wire(command))
+    def write_command(self, enable: bool, command: float, apply_at: int = -1) -> None:
+        frame = encode_command(self._seq, enable, to_wire(command), apply_at)
         self._seq = (self._seq + 1) & 0xFFFF
         self._write(frame)
 

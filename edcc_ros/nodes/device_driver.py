@@ -28,7 +28,9 @@ from std_srvs.srv import SetBool, Trigger
 
 from edcc_ros.core.device.conversion import DECODINGS, JointConversion
 from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
+from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.drivers import backend_class, make_backend, parse_options
+from edcc_ros.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, GraphNode, names_joint, ParameterHelper,
                                    REALTIME_QOS, run, set_stamp, stamp_ns)
 
@@ -118,6 +120,12 @@ class DeviceDriver(GraphNode):
           read_only=True, low=1e-3, high=60.0)
         d('auto_enable', dd.auto_enable, 'enable at the first connection (never after a '
           'reconnect)', read_only=True)
+        # Timed by default: the only setting under which the delay the passivation predicts
+        # across is a constant (docs/device-driver.md, "Timed commands").
+        d('command_delay', HARDWARE_COMMAND_DELAY, 'timed commands: the command answering device '
+          'sample k acts over exactly [k+D, k+D+1], an interval no command reached in time '
+          'gets zero [samples]; 0: the device holds the newest command. Set the passivation\'s '
+          'command_delay to the same D', read_only=True, low=0, high=TIMED_WINDOW)
 
     @staticmethod
     def _conversion(v: dict[str, Any]) -> JointConversion:
@@ -129,7 +137,7 @@ class DeviceDriver(GraphNode):
     def _config(v: dict[str, Any]) -> DriverConfig:
         return DriverConfig(1.0 / v['rate_hz'], v['command_timeout'], v['device_watchdog'],
                             v['link_timeout'], v['reconnect_period'], v['velocity_cutoff_hz'],
-                            v['auto_enable'])
+                            v['auto_enable'], v['command_delay'])
 
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name == 'backend':
@@ -140,6 +148,10 @@ class DeviceDriver(GraphNode):
             raise ValueError(f'decoding must be 1, 2 or 4, got {value!r}')
         elif name == 'direction' and value not in (1, -1):
             raise ValueError(f'direction must be +1 or -1, got {value!r}')
+        elif name in ('command_delay', 'backend') and pending['command_delay']:
+            if not backend_class(pending['backend']).timed_commands:
+                raise ValueError(f'command_delay={pending["command_delay"]} needs a backend '
+                                 f'with timed commands; {pending["backend"]!r} has none')
         elif name in ('command_timeout', 'device_watchdog', 'link_timeout', 'rate_hz'):
             if pending['command_timeout'] < 1.0 / pending['rate_hz']:
                 raise ValueError('command_timeout must be at least one sample period')
@@ -270,7 +282,8 @@ class DeviceDriver(GraphNode):
         st = self.diagnostics()
         self.get_logger().info('finished: ' + ', '.join(
             f'{k}={st[k]}' for k in ('samples', 'missed_samples', 'skipped_samples',
-                                     'late_commands', 'watchdog_trips', 'device_watchdog_trips',
+                                     'late_commands', 'missed_deadlines', 'device_missed',
+                                     'watchdog_trips', 'device_watchdog_trips',
                                      'link_errors', 'crc_errors', 'frame_errors',
                                      'saturation_count')))
 

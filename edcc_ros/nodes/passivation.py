@@ -20,7 +20,8 @@ from typing import Any
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from edcc_ros.core.passivation import Guards, METHODS, Passivator, VARIANTS
+from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
+                                      VARIANTS)
 from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
                                    observer_qos, ParameterHelper, run, sample_qos,
@@ -49,7 +50,18 @@ class PassivationNode(GraphNode):
         d('memory_resolution', 0.0, 'EDCC memory key resolution [m or rad]; set it to the '
           'encoder resolution', read_only=True, low=0.0, high=1.0)
         d('command_delay', 0, 'samples between a command and its effect at the device; the '
-          'prediction spans them (0: the paper\'s eq. 8)', read_only=True, low=0, high=100)
+          'prediction spans them (0: the paper\'s eq. 8); with device_driver, its own '
+          'command_delay', read_only=True, low=0, high=100)
+        d('max_effort', 0.0, 'the actuator\'s effort limit [N·m or N]: predict with the '
+          'force it can apply (f_c and f clipped); 0 for none (the paper\'s controller)',
+          read_only=True, low=0.0, high=1e9)
+        d('prediction', 'velocity', "how the motion is extrapolated over the prediction "
+          "horizon: 'velocity' (eq. 8) or 'acceleration' (with command_delay, into stiff "
+          'walls)', read_only=True, choices=PREDICTIONS)
+        d('unanswered', 'hold', 'what the device applies over the interval of a sample this '
+          "node did not answer in time: 'hold' (the previous command) or 'zero' "
+          '(device_driver with timed commands, command_delay >= 1)', read_only=True,
+          choices=UNANSWERED)
         d('memory_capacity', 1_000_000, 'hard bound on EDCC memory entries', read_only=True,
           low=1, high=100_000_000)
         d('wait_for_subscribers', 0, 'answer samples only once ~/state has this many matched '
@@ -60,7 +72,9 @@ class PassivationNode(GraphNode):
         self._wait_for: int = v['wait_for_subscribers']
         self.pas = Passivator(v['sample_period'], v['method'], v['variant'],
                               self._make_guards(v), v['memory_resolution'],
-                              v['memory_capacity'], v['command_delay'])
+                              v['memory_capacity'], v['command_delay'], v['unanswered'],
+                              v['max_effort'] if v['max_effort'] > 0 else math.inf,
+                              v['prediction'])
         self.joint_name: str = v['joint_name']
         self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'superseded': 0,
                                         'unmatched': 0}
@@ -86,6 +100,8 @@ class PassivationNode(GraphNode):
         self._state.name = list(STATE_FIELDS)
         self._state.position = [0.0] * len(STATE_FIELDS)
         self._pending_switch = False
+        #: joint states observed (every one the device published, unless the link lost some)
+        self.observed = 0
 
     # -- parameters --------------------------------------------------------------------
     @staticmethod
@@ -144,6 +160,7 @@ class PassivationNode(GraphNode):
         # Every sample is observed, answered or not: the energy is the exact work of the
         # effort the device applied over each interval it reports.
         self.pas.observe(msg.position[0], -msg.effort[0])
+        self.observed += 1
         self._observed_ns = ns
         self._observed = msg
         env = self._env.pop(ns, None)
@@ -210,7 +227,8 @@ class PassivationNode(GraphNode):
         self._cmd.effort[0] = 0.0
         self._cmd_pub.publish(self._cmd)
         self.get_logger().info(
-            f'finished after {self.pas.steps} samples; dropped {self.dropped}; guards: '
+            f'finished: observed {self.observed} samples, answered {self.pas.steps}; '
+            f'dropped {self.dropped}; guards: '
             f'velocity {self.pas.velocity_guard_count}, force {self.pas.force_guard_count}')
 
 

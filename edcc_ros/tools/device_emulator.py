@@ -3,8 +3,10 @@
 It runs one of the core's plant models (default: the Section IV pendulum, 1024 ppr x4 encoder
 behind 10:1) in real time, so ``device_driver`` with ``port`` set to the emulator's port
 cannot tell it from a microcontroller on USB serial. It implements the whole device side of
-docs/serial-protocol.md: handshake, sampling at the period agreed, command hold, and its own
-watchdog (no command for ``watchdog_ms`` zeroes the motor).
+docs/serial-protocol.md: handshake, sampling at the period agreed, held and timed commands
+(a timed command acts over exactly the interval it names, or never; in timed mode an interval
+without one gets zero), and its own watchdog (no command for ``watchdog_ms`` zeroes the
+motor).
 
 Usage::
 
@@ -34,8 +36,9 @@ from edcc_ros.core.device.conversion import conversion_for, JointConversion
 from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_command,
                                            decode_hello, DEVICE_RECEIVES, encode_hello,
                                            encode_sample, FrameDecoder, GOODBYE, HELLO, Hello,
-                                           PROTOCOL_VERSION, Sample, STATUS_ENABLED,
-                                           STATUS_RX_ERROR, STATUS_WATCHDOG)
+                                           PROTOCOL_VERSION, Sample, samples_ahead,
+                                           STATUS_ENABLED, STATUS_LATE, STATUS_MISSED,
+                                           STATUS_RX_ERROR, STATUS_WATCHDOG, TIMED_WINDOW)
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
 
@@ -46,6 +49,8 @@ class CommandRecord:
 
     :param tick: samples the device had sent when it arrived (it applies from the next one).
     :param time: emulator monotonic clock at arrival [s].
+    :param apply_at: for a timed command, the SAMPLE seq it was for; -1 if untimed.
+    :param late: a timed command that arrived after its sample (dropped).
     """
 
     tick: int
@@ -53,6 +58,8 @@ class CommandRecord:
     seq: int
     enable: bool
     command: int
+    apply_at: int = -1
+    late: bool = False
 
 
 class DeviceEmulator:
@@ -86,6 +93,9 @@ class DeviceEmulator:
         self.sample_counts = array('q')
         self.sample_applied = array('i')
         self.watchdog_trips = 0
+        #: Timed mode: intervals without a command due (zero applied), and commands too late.
+        self.missed = 0
+        self.late = 0
         self.handshakes = 0
         self.tick = 0
         self._lock = threading.Lock()
@@ -101,6 +111,10 @@ class DeviceEmulator:
         self._last_cmd_time = 0.0
         self._applied = 0
         self._tripped = False
+        self._timed = False
+        self._pending: dict[int, int] = {}     # apply_at -> command (0 if sent disabled)
+        self._missed_flag = False
+        self._late_flag = False
         self._seq = 0
         self._rx_errors_seen = 0
         self._t0 = time.monotonic()
@@ -205,6 +219,12 @@ class DeviceEmulator:
         self._streaming = False
         self._enable = False
         self._command = 0
+        self._timed = False
+        self._pending.clear()
+        # A new session starts from a zeroed motor: its first SAMPLE must not report the
+        # previous session's command, nor its flags.
+        self._applied = 0
+        self._missed_flag = self._late_flag = False
 
     def _handle(self, frame_type: int, payload: bytes, now: float) -> None:
         if frame_type == HELLO:
@@ -226,11 +246,29 @@ class DeviceEmulator:
             self._next_tick = now + self.period_us * 1e-6
         elif frame_type == COMMAND:
             cmd = decode_command(payload)
+            value = cmd.command if cmd.enable else 0
+            late = False
+            if cmd.timed:
+                # self._seq is the next sample's: the earliest a command can still act at.
+                ahead = samples_ahead(cmd.apply_at, self._seq)
+                if 0 <= ahead < TIMED_WINDOW:
+                    self._pending[cmd.apply_at] = value
+                    self._timed = True
+                else:
+                    late = True
+                    self.late += 1
+                    self._late_flag = True
+            else:
+                # An untimed command (zero, disable, a host without timing) overrides any
+                # timed ones still waiting: a stop must act at the next sample.
+                self._timed = False
+                self._pending.clear()
+                self._command = value
             with self._lock:
                 self.records.append(CommandRecord(self.tick, now, cmd.seq, cmd.enable,
-                                                  cmd.command))
+                                                  cmd.command, cmd.apply_at if cmd.timed
+                                                  else -1, late))
             self._enable = cmd.enable
-            self._command = cmd.command if cmd.enable else 0
             self._last_cmd_seq = cmd.seq
             self._last_cmd_time = now
             self._tripped = False
@@ -238,8 +276,9 @@ class DeviceEmulator:
             self._stop_streaming()
 
     def _tick(self, now: float) -> None:
-        """Sample k: report the encoder and what was applied over [k-1, k]; then hold the
-        newest command (or zero, if disabled or the watchdog tripped) over [k, k+1]."""
+        """Sample k: report the encoder and what was applied over [k-1, k]; then apply over
+        [k, k+1] the timed command for k (timed mode; zero if there is none) or the newest held
+        one, or zero if disabled or the watchdog tripped."""
         if not self._tripped and now - self._last_cmd_time > self._watchdog_s:
             self._tripped = True
             self.watchdog_trips += 1
@@ -250,6 +289,12 @@ class DeviceEmulator:
         if errors != self._rx_errors_seen:
             self._rx_errors_seen = errors
             status |= STATUS_RX_ERROR
+        if self._missed_flag:
+            status |= STATUS_MISSED
+            self._missed_flag = False
+        if self._late_flag:
+            status |= STATUS_LATE
+            self._late_flag = False
         counts = self.conversion.counts(self.plant.position)
         if not self.hold:
             self.sample_counts.append(counts)
@@ -257,7 +302,16 @@ class DeviceEmulator:
         self._write(encode_sample(Sample(
             self._seq, int((now - self._t0) * 1e6), counts, self._applied, status,
             self._last_cmd_seq)))
-        held = self._command if (self._enable and not self._tripped) else 0
+        if self._timed:
+            due = self._pending.pop(self._seq, None)
+            if due is None:
+                due = 0
+                if self._enable and not self._tripped:
+                    self.missed += 1
+                    self._missed_flag = True
+        else:
+            due = self._command
+        held = due if (self._enable and not self._tripped) else 0
         if not self.hold:
             self.plant.step(self.conversion.effort(held / COMMAND_FULL_SCALE))
         self._applied = held
@@ -279,9 +333,10 @@ def device_energy(emulator: DeviceEmulator) -> tuple[list[float], list[float]]:
 
 
 def write_log(records: Sequence[CommandRecord], out: TextIO) -> None:
-    out.write('tick,time,seq,enable,command\n')
+    out.write('tick,time,seq,enable,command,apply_at,late\n')
     for r in records:
-        out.write(f'{r.tick},{r.time:.6f},{r.seq},{int(r.enable)},{r.command}\n')
+        out.write(f'{r.tick},{r.time:.6f},{r.seq},{int(r.enable)},{r.command},{r.apply_at},'
+                  f'{int(r.late)}\n')
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -337,7 +392,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                      applied=np.array(emu.sample_applied), position=np.array(xs),
                      energy=np.array(energy))
         print(f'received {len(emu.records)} commands, {emu.handshakes} handshakes, '
-              f'{emu.watchdog_trips} watchdog trips', flush=True)
+              f'{emu.watchdog_trips} watchdog trips, {emu.missed} samples without a timed '
+              f'command, {emu.late} timed commands too late', flush=True)
     return 0
 
 

@@ -30,8 +30,8 @@ from typing import Any, Sequence
 from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.graph import (default_parameters, driver_parameters, load_graph,
-                            scenario_parameters, write_params_file)
+from edcc_ros.graph import (default_parameters, load_graph, scenario_parameters, use_hardware,
+                            write_params_file)
 
 
 class Collector:
@@ -169,11 +169,7 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         params.setdefault(node, {}).update(values)
     if args.device != 'sim':
         port = str(args.out / 'device') if args.device == 'emulator' else args.port
-        params.setdefault('device_driver', {}).update(
-            driver_parameters(scenario, port, auto_enable=args.device == 'emulator'
-                              or args.enable))
-        # The driver sends each command at the device's next sample.
-        params['passivation']['command_delay'] = 1
+        use_hardware(params, scenario, port, auto_enable=args.device == 'emulator' or args.enable)
     # Observers must be connected before the first sample: the collector (+ recorder).
     observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers

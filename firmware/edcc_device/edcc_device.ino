@@ -1,4 +1,4 @@
-// edcc serial protocol v1, device side: a reference sketch for an Arduino-compatible MCU
+// edcc serial protocol v2, device side: a reference sketch for an Arduino-compatible MCU
 // (written for a Teensy 4.x: USB CDC serial, hardware quadrature via the Encoder library,
 // PWM + direction pin to a motor amplifier).
 //
@@ -21,16 +21,31 @@ const uint16_t DEFAULT_WATCHDOG_MS = 50, MAX_WATCHDOG_MS = 1000;
 const int PWM_BITS = 12;
 
 // ---- protocol constants ------------------------------------------------------------------
-const uint8_t VERSION = 1;
+const uint8_t VERSION = 2;
 const uint8_t HELLO = 0x01, COMMAND = 0x02, GOODBYE = 0x03, HELLO_ACK = 0x81, SAMPLE = 0x82;
-const uint8_t ST_ENABLED = 0x01, ST_WATCHDOG = 0x02, ST_FAULT = 0x04, ST_RX_ERROR = 0x08;
+const uint8_t FLAG_ENABLE = 0x01, FLAG_TIMED = 0x02;
+const uint8_t ST_ENABLED = 0x01, ST_WATCHDOG = 0x02, ST_FAULT = 0x04, ST_RX_ERROR = 0x08,
+              ST_MISSED = 0x10, ST_LATE = 0x20;
+const uint16_t TIMED_WINDOW = 8;   // apply_at at most this far ahead; slot = apply_at % 8
 
 Encoder encoder(PIN_ENC_A, PIN_ENC_B);
 
 bool streaming = false, enabled = false, tripped = false, rx_error = false;
-int16_t command = 0, applied = 0;
+bool timed = false, missed = false, late = false;   // missed/late: flags for the next SAMPLE
+int16_t command = 0, applied = 0;                   // command: the held one
 uint16_t sample_seq = 0, last_cmd_seq = 0, watchdog_ms = DEFAULT_WATCHDOG_MS;
 uint32_t last_cmd_us = 0, next_tick_us = 0;
+
+// Timed commands waiting for their tick, indexed by apply_at % 8: the window is 8 consecutive
+// seqs, so two commands in it never share a slot, and a newer one for the same apply_at
+// replaces the older as the protocol asks.
+struct Pending { bool valid; uint16_t apply_at; int16_t value; };
+Pending pending[TIMED_WINDOW];
+
+void clear_pending() {
+  timed = false;
+  for (auto &s : pending) s.valid = false;
+}
 
 uint16_t crc16(const uint8_t *p, size_t n, uint16_t crc = 0xFFFF) {
   while (n--) {
@@ -59,7 +74,13 @@ void drive(int16_t u) {  // the only function that touches the motor
   digitalWrite(PIN_ENABLE, u != 0);
 }
 
-void stop_streaming() { streaming = false; enabled = false; command = 0; drive(0); }
+// applied = 0 too: the first SAMPLE after a HELLO must report the zero the motor really had.
+void stop_streaming() {
+  streaming = enabled = missed = late = false;
+  command = applied = 0;
+  clear_pending();
+  drive(0);
+}
 
 void handle(uint8_t type, const uint8_t *p) {
   uint32_t now = micros();
@@ -80,10 +101,25 @@ void handle(uint8_t type, const uint8_t *p) {
     next_tick_us = now + SAMPLE_PERIOD_US;
   } else if (type == COMMAND) {
     last_cmd_seq = get16(p);
-    enabled = p[2] & 0x01;
+    enabled = p[2] & FLAG_ENABLE;
     int16_t u = (int16_t)get16(p + 3);
-    command = enabled ? constrain(u, -32767, 32767) : 0;
-    last_cmd_us = now;
+    int16_t value = enabled ? constrain(u, -32767, 32767) : 0;
+    uint16_t apply_at = get16(p + 5);
+    if (p[2] & FLAG_TIMED) {
+      // sample_seq is the next SAMPLE's: the earliest tick a command can still act at.
+      if ((uint16_t)(apply_at - sample_seq) < TIMED_WINDOW) {
+        pending[apply_at % TIMED_WINDOW] = {true, apply_at, value};
+        timed = true;
+      } else {
+        late = true;   // its tick has passed: dropped, never applied late
+      }
+    } else {
+      // A held command (zero, disable, a host without timing) must act at the next tick,
+      // whatever timed commands were still queued.
+      clear_pending();
+      command = value;
+    }
+    last_cmd_us = now;   // every valid COMMAND feeds the watchdog, even a late one
     tripped = false;
   } else if (type == GOODBYE) {
     stop_streaming();
@@ -95,7 +131,7 @@ uint8_t rx[64];
 size_t rx_len = 0;
 
 uint8_t expected_len(uint8_t type) {
-  return type == HELLO ? 5 : type == COMMAND ? 5 : type == GOODBYE ? 0 : 0xFF;
+  return type == HELLO ? 5 : type == COMMAND ? 7 : type == GOODBYE ? 0 : 0xFF;
 }
 
 void parse() {
@@ -123,18 +159,33 @@ void tick(uint32_t now) {
   bool fault = digitalRead(PIN_FAULT) == LOW;
   uint8_t status = (enabled && !tripped && !fault ? ST_ENABLED : 0) |
                    (tripped ? ST_WATCHDOG : 0) | (fault ? ST_FAULT : 0) |
-                   (rx_error ? ST_RX_ERROR : 0);
-  rx_error = false;
+                   (rx_error ? ST_RX_ERROR : 0) | (missed ? ST_MISSED : 0) |
+                   (late ? ST_LATE : 0);
+  rx_error = missed = late = false;
   uint8_t s[15];
-  put16(s, sample_seq++);
+  put16(s, sample_seq);
   put32(s + 2, now);
   put32(s + 6, (uint32_t)encoder.read());
   put16(s + 10, (uint16_t)applied);   // held over the interval that ends now
   s[12] = status;
   put16(s + 13, last_cmd_seq);
   send_frame(SAMPLE, s, 15);
-  applied = (enabled && !tripped && !fault) ? command : 0;   // held until the next tick
+  int16_t due = command;
+  if (timed) {
+    // Timed mode: only the command computed for this interval may act over it; without one,
+    // zero does no work, where holding the previous force could.
+    Pending &slot = pending[sample_seq % TIMED_WINDOW];
+    if (slot.valid && slot.apply_at == sample_seq) {
+      due = slot.value;
+      slot.valid = false;
+    } else {
+      due = 0;
+      missed = enabled && !tripped;   // reported in the SAMPLE that ends this interval
+    }
+  }
+  applied = (enabled && !tripped && !fault) ? due : 0;   // held until the next tick
   drive(applied);
+  sample_seq++;
 }
 
 void setup() {

@@ -8,7 +8,8 @@ real-time thread:
 1. :meth:`Backend.open` once per connection (handshake; the device starts sampling);
 2. :meth:`Backend.read_sample` once per sample: it blocks until the device's next sample or
    the timeout. The *device* paces the loop: return samples as they come, one per call;
-3. :meth:`Backend.write_command` after each sample and whenever a fresh command arrives;
+3. :meth:`Backend.write_command` when a fresh command arrives, and after each sample while
+   the output is zero (a keep-alive);
 4. :meth:`Backend.close` on shutdown or after a link error (the driver has sent zero first).
 
 Any failure of the link raises :class:`LinkError`; the driver then zeroes its command, reports
@@ -50,7 +51,15 @@ class DeviceSample:
 
 class Backend(ABC):
     """One device connection. Constructed with the driver's ``port``, ``baudrate`` and the
-    ``key=value`` pairs of its ``backend_options`` parameter as string keyword arguments."""
+    ``key=value`` pairs of its ``backend_options`` parameter as string keyword arguments.
+
+    ``timed_commands``: whether the device can apply a command over exactly the sample
+    interval it names (``apply_at``) and zero over an interval with none. Only then can the
+    driver's ``command_delay`` be set, and only then is the transport delay the passivation
+    predicts across a constant (docs/device-driver.md, "Timed commands").
+    """
+
+    timed_commands = False
 
     @abstractmethod
     def open(self, sample_period: float, watchdog: float) -> str:
@@ -70,10 +79,14 @@ class Backend(ABC):
         """
 
     @abstractmethod
-    def write_command(self, enable: bool, command: float) -> None:
+    def write_command(self, enable: bool, command: float, apply_at: int = -1) -> None:
         """Send the actuator command ``command`` in [-1, 1] (already saturated by the driver)
-        with the amplifier ``enable`` flag; the device holds it until the next one.
+        with the amplifier ``enable`` flag.
 
+        :param apply_at: -1: the device holds it from its next sample until the next command
+            (and drops any timed ones waiting). Otherwise (only if ``timed_commands``): apply
+            it over exactly the interval that starts at the sample whose ``seq`` is
+            ``apply_at`` (mod 2^16), and never if that sample has passed.
         :raises LinkError: if the link failed.
         """
 

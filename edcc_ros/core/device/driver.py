@@ -12,11 +12,17 @@ The device's own watchdog covers the case where the host cannot send anything at
 
 Stamps are integers [ns] from ``clock`` (the wall clock, as ``joint_states`` stamps are in
 real time); link timing uses ``monotonic``.
+
+**Timed commands** (``command_delay`` = D >= 1, backends with ``timed_commands``): the command
+answering device sample k is sent to act over exactly [k+D, k+D+1] and nowhere else; a sample
+interval that no command reached in time gets zero from the device. The delay the passivation
+predicts across is then a constant, and a late command costs one interval of zero force
+(which does no work) instead of a stale force held over an interval it was not computed for.
+With D = 0 the device holds the newest command (the transport delay then varies with load).
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 import math
 import threading
@@ -25,7 +31,8 @@ from typing import Callable
 
 from edcc_ros.core.device.backend import Backend, DeviceSample, LinkError
 from edcc_ros.core.device.conversion import JointConversion
-from edcc_ros.core.device.protocol import STATUS_FAULT, STATUS_WATCHDOG
+from edcc_ros.core.device.protocol import (samples_ahead, STATUS_FAULT, STATUS_LATE,
+                                           STATUS_MISSED, STATUS_WATCHDOG, TIMED_WINDOW)
 from edcc_ros.core.device.safety import DROPPED, SafetySupervisor
 from edcc_ros.core.filters import VelocityEstimator
 from edcc_ros.core.validation import non_negative, positive
@@ -51,6 +58,8 @@ class DriverConfig:
     :param reconnect_period: wait between connection attempts [s].
     :param velocity_cutoff_hz: low-pass cutoff of the velocity estimate [Hz]; 0 is off.
     :param auto_enable: enable at the first connection (never after a reconnect).
+    :param command_delay: 0: the device holds the newest command. D >= 1: the command
+        answering sample k acts over exactly [k+D, k+D+1] (timed commands) [samples].
     """
 
     sample_period: float = 1e-3
@@ -60,6 +69,7 @@ class DriverConfig:
     reconnect_period: float = 0.5
     velocity_cutoff_hz: float = 0.0
     auto_enable: bool = False
+    command_delay: int = 0
 
     def __post_init__(self) -> None:
         positive('sample_period', self.sample_period)
@@ -68,6 +78,9 @@ class DriverConfig:
         positive('link_timeout', self.link_timeout)
         positive('reconnect_period', self.reconnect_period)
         non_negative('velocity_cutoff_hz', self.velocity_cutoff_hz)
+        if not 0 <= self.command_delay <= TIMED_WINDOW:
+            raise ValueError(f'command_delay must be 0..{TIMED_WINDOW} samples, got '
+                             f'{self.command_delay!r}')
 
 
 @dataclass
@@ -115,6 +128,16 @@ class DriverCore:
         self.device_watchdog_trips = 0
         self.device_faults = 0
         self.commands_sent = 0
+        #: Timed commands not sent because their interval had certainly begun already, and
+        #: samples the device reported without a timed command due (zero applied) or after
+        #: dropping one that came too late.
+        self.missed_deadlines = 0
+        self.device_missed = 0
+        self.device_late = 0
+        if config.command_delay and not backend.timed_commands:
+            raise ValueError(f'command_delay={config.command_delay} needs a backend with timed '
+                             f'commands; {type(backend).__name__} has none (set 0)')
+        self._delay = config.command_delay
         self._lock = threading.RLock()
         self._latest_ns = 0
         self._last_counts = 0
@@ -127,8 +150,12 @@ class DriverCore:
         self._last_sent = (False, 0.0)
         # A command must answer a sample this driver published: a stamp from anywhere else
         # (another graph on the same ROS domain, a replayed bag) would arm the watchdog
-        # with a meaningless time, or worse, pass for a fresh command.
-        self._published: deque[int] = deque(maxlen=PUBLISHED_KEPT)
+        # with a meaningless time, or worse, pass for a fresh command. A ring of stamps and
+        # the device's sample numbers (timed commands name the sample they act at).
+        self._ring_ns = [-1] * PUBLISHED_KEPT
+        self._ring_seq = [0] * PUBLISHED_KEPT
+        self._ring_next = 0
+        self._latest_seq = 0
 
     # -- connection ------------------------------------------------------------------------
     @property
@@ -232,14 +259,26 @@ class DriverCore:
             if rising & STATUS_FAULT:
                 self.device_faults += 1
                 self.safety.latch('device reports a fault')
+            if status & STATUS_MISSED:
+                self.device_missed += 1
+            if status & STATUS_LATE:
+                self.device_late += 1
             self._latest_ns = now_ns
-            self._published.append(now_ns)
+            i = self._ring_next
+            self._ring_ns[i] = now_ns
+            self._ring_seq[i] = sample.seq
+            self._ring_next = (i + 1) % PUBLISHED_KEPT
+            self._latest_seq = sample.seq
             self._last_counts = sample.counts
             self._have_sample = True
             out = self.safety.output(now_ns)
-            # Once per sample at least (the device watchdog's keep-alive), and at once when
-            # the output changed; not twice when a fresh command already went out.
-            if not self._sent_since_sample or out != self._last_sent:
+            if self._delay and self.safety.active and out[0]:
+                # Timed: each command went out when it arrived, for its own interval. A
+                # re-send would be for an interval already past (the device drops it).
+                pass
+            elif not self._sent_since_sample or out != self._last_sent:
+                # Once per sample at least (the device watchdog's keep-alive), and at once
+                # when the output changed; not twice when a fresh command already went out.
                 self._send_locked(*out)
             self._sent_since_sample = False
             r.stamp_ns = now_ns
@@ -249,11 +288,24 @@ class DriverCore:
             r.effort = conv.effort(sample.applied)
         return r
 
-    def _send_locked(self, enable: bool, command: float) -> None:
+    def _sample_seq(self, stamp_ns: int) -> int:
+        """The device seq of the published sample stamped ``stamp_ns``, or -1 (newest first:
+        a command nearly always answers one of the last few)."""
+        ring_ns = self._ring_ns
+        i = self._ring_next
+        for _ in range(PUBLISHED_KEPT):
+            i = (i - 1) % PUBLISHED_KEPT
+            if ring_ns[i] == stamp_ns:
+                return self._ring_seq[i]
+            if ring_ns[i] < stamp_ns:
+                return -1      # stamps increase: it is not further back either
+        return -1
+
+    def _send_locked(self, enable: bool, command: float, apply_at: int = -1) -> None:
         if not self.connected:
             return
         try:
-            self.backend.write_command(enable, command)
+            self.backend.write_command(enable, command, apply_at)
             self.commands_sent += 1
             self._sent_since_sample = True
             self._last_sent = (enable, command)
@@ -266,7 +318,8 @@ class DriverCore:
         check, and send at once (the loop re-sends it each sample while it is fresh)."""
         command, saturated = self.conversion.command(effort)
         with self._lock:
-            if not math.isfinite(effort) or stamp_ns not in self._published:
+            seq = self._sample_seq(stamp_ns) if math.isfinite(effort) else -1
+            if seq < 0:
                 self.safety.dropped_commands += 1
                 return DROPPED
             verdict = self.safety.accept(stamp_ns, command, self._latest_ns)
@@ -275,7 +328,15 @@ class DriverCore:
             if saturated:
                 self.saturation_count += 1
             enable, out = self.safety.output(self._latest_ns)
-            self._send_locked(enable, out)
+            if self._delay and enable and self.safety.active:
+                apply_at = (seq + self._delay) & 0xFFFF
+                if samples_ahead(apply_at, self._latest_seq) <= 0:
+                    # The device has sampled that tick already: the interval got zero.
+                    self.missed_deadlines += 1
+                else:
+                    self._send_locked(True, command, apply_at)
+            else:
+                self._send_locked(enable, out)
         return verdict
 
     def fail(self, exc: BaseException) -> None:
@@ -349,6 +410,8 @@ class DriverCore:
                 'saturation_count': self.saturation_count,
                 'loop_exceptions': self.loop_exceptions,
                 'commands_sent': self.commands_sent,
+                'command_delay': self._delay, 'missed_deadlines': self.missed_deadlines,
+                'device_missed': self.device_missed, 'device_late': self.device_late,
                 'zero_offset_counts': self.conversion.zero_offset_counts,
             }
             out.update(self.backend.counters())

@@ -1,4 +1,4 @@
-"""The edcc serial protocol, version 1: frames, CRC, payload codecs (docs/serial-protocol.md).
+"""The edcc serial protocol, version 2: frames, CRC, payload codecs (docs/serial-protocol.md).
 
 A frame is ``A5 5A TYPE LEN PAYLOAD[LEN] CRC_LO CRC_HI``. The CRC is CRC-16/CCITT-FALSE over
 ``TYPE LEN PAYLOAD``; every multi-byte field is little-endian (as on the common MCUs, so
@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import struct
 from typing import Mapping
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 SYNC = b'\xa5\x5a'
-#: Largest payload any frame type of version 1 has, with room for additive growth.
+#: Largest payload any frame type of version 2 has, with room for additive growth.
 MAX_PAYLOAD = 48
 #: Bytes a frame adds around its payload: sync (2), type, length, CRC (2).
 OVERHEAD = 6
@@ -31,21 +31,27 @@ SAMPLE = 0x82
 
 # COMMAND flags.
 FLAG_ENABLE = 0x01
+FLAG_TIMED = 0x02          # apply over exactly the interval from sample apply_at, or never
 
 # SAMPLE status bits.
 STATUS_ENABLED = 0x01      # the amplifier is enabled and the command is being applied
 STATUS_WATCHDOG = 0x02     # the device watchdog has zeroed the motor (no command in time)
 STATUS_FAULT = 0x04        # a device-side fault (amplifier, over-current, limit switch)
 STATUS_RX_ERROR = 0x08     # the device rejected a frame since the previous sample
+STATUS_MISSED = 0x10       # timed mode, no command was due for the interval before: 0 applied
+STATUS_LATE = 0x20         # a timed command arrived after its sample since the previous one
+
+#: Timed commands a device keeps waiting for their sample (apply_at at most this far ahead).
+TIMED_WINDOW = 8
 
 #: Full scale of the i16 actuator command: +-32767 is +-100 % of the amplifier range.
 COMMAND_FULL_SCALE = 32767
 
 _HELLO = struct.Struct('<BHH')          # version, sample_period_us, watchdog_ms
-_COMMAND = struct.Struct('<HBh')        # seq, flags, command
+_COMMAND = struct.Struct('<HBhH')       # seq, flags, command, apply_at
 _SAMPLE = struct.Struct('<HIihBH')      # seq, t_us, counts, applied, status, last_cmd_seq
 
-#: Payload length of every frame type of version 1.
+#: Payload length of every frame type of version 2.
 PAYLOAD_LENGTHS: dict[int, int] = {
     HELLO: _HELLO.size, COMMAND: _COMMAND.size, GOODBYE: 0,
     HELLO_ACK: _HELLO.size, SAMPLE: _SAMPLE.size,
@@ -100,11 +106,19 @@ class Hello:
 
 @dataclass(frozen=True)
 class Command:
-    """COMMAND: the actuator command for the coming samples, in i16 full-scale units."""
+    """COMMAND: an actuator command in i16 full-scale units.
+
+    :param timed: False: held from the device's next sample on (zero-order hold). True:
+        applied over exactly the interval that starts at the sample numbered ``apply_at``,
+        and dropped if that sample has passed.
+    :param apply_at: SAMPLE ``seq`` at which a timed command takes effect (0 if untimed).
+    """
 
     seq: int
     enable: bool
     command: int
+    timed: bool = False
+    apply_at: int = 0
 
 
 @dataclass(frozen=True)
@@ -141,15 +155,28 @@ def clamp_command(command: int) -> int:
     return max(-COMMAND_FULL_SCALE, min(COMMAND_FULL_SCALE, int(command)))
 
 
-def encode_command(seq: int, enable: bool, command: int) -> bytes:
-    """A COMMAND frame; ``command`` is clipped to full scale, so no frame can exceed it."""
+def encode_command(seq: int, enable: bool, command: int, apply_at: int = -1) -> bytes:
+    """A COMMAND frame; ``command`` is clipped to full scale, so no frame can exceed it.
+
+    :param apply_at: -1 for an untimed (held) command, else the SAMPLE ``seq`` (mod 2^16) at
+        which the timed command takes effect.
+    """
+    flags = FLAG_ENABLE if enable else 0
+    if apply_at >= 0:
+        flags |= FLAG_TIMED
     return encode_frame(COMMAND, _COMMAND.pack(
-        seq & 0xFFFF, FLAG_ENABLE if enable else 0, clamp_command(command)))
+        seq & 0xFFFF, flags, clamp_command(command), apply_at & 0xFFFF if apply_at >= 0 else 0))
 
 
 def decode_command(payload: bytes) -> Command:
-    seq, flags, command = _COMMAND.unpack(payload)
-    return Command(seq, bool(flags & FLAG_ENABLE), command)
+    seq, flags, command, apply_at = _COMMAND.unpack(payload)
+    return Command(seq, bool(flags & FLAG_ENABLE), command, bool(flags & FLAG_TIMED), apply_at)
+
+
+def samples_ahead(seq: int, current: int) -> int:
+    """How many samples ``seq`` lies after ``current``, both mod 2^16: in [-2^15, 2^15)."""
+    d = (seq - current) & 0xFFFF
+    return d - 0x10000 if d >= 0x8000 else d
 
 
 def encode_sample(sample: Sample) -> bytes:
