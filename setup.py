@@ -17,6 +17,7 @@ EXECUTABLES = {
     'run_experiment': 'edcc_ros.tools.run_experiment:main',
     'bench_loop': 'edcc_ros.tools.bench_loop:main',
     'stability_sweep': 'edcc_ros.tools.stability_sweep:main',
+    'stall_study': 'edcc_ros.tools.stall_study:main',
     'recorder': 'edcc_ros.nodes.recorder:main',
     'analyze_bag': 'edcc_ros.tools.analyze_bag:main',
     'recover_bag': 'edcc_ros.tools.recover_bag:main',

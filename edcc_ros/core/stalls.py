@@ -1,0 +1,91 @@
+"""The real-time loop offline: a device with timed commands and a host that stalls.
+
+:func:`simulate_stalls` is :func:`edcc_ros.core.simulation.simulate` with the timing of the
+``device_driver`` graph (docs/device-driver.md, "Timed commands"): the answer to sample k acts
+over exactly [k+D, k+D+1]; while the host stalls it answers nothing, and the device applies
+zero over those intervals. Stalls start at random samples (probability ``stall_probability``
+per sample) and last a random number of samples in ``stall_length``. It is the model that
+showed which parts of the passivation must know about the device: its delay, its zero for an
+unanswered sample, its effort limit, and the acceleration over the horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import random
+
+import numpy as np
+
+from edcc_ros.core.passivation import Passivator
+from edcc_ros.core.plants import quantize, saturate
+from edcc_ros.core.filters import VelocityEstimator
+from edcc_ros.core.scenarios import Scenario
+
+
+@dataclass(frozen=True)
+class StallResult:
+    """Energy at every wall exit, taken ``delay`` samples after it [J]; and more."""
+
+    exit_energy: np.ndarray
+    max_penetration: float
+    unanswered: int
+    steps: int
+
+
+def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
+                    stall_probability: float = 0.03, stall_length: tuple[int, int] = (1, 6),
+                    seed: int = 0, steps: int = 4000, knows_limit: bool = True,
+                    prediction: str = 'acceleration') -> StallResult:
+    """One run of ``scenario`` on a timed-command device behind a host that stalls.
+
+    :param delay: D >= 1 [samples], the device's and the passivation's ``command_delay``.
+    :param knows_limit: whether the passivation predicts with the actuator limit
+        (``max_effort``), as ``use_hardware`` configures it.
+    :param prediction: ``'velocity'`` (eq. 8) or ``'acceleration'``.
+    """
+    if delay < 1:
+        raise ValueError(f'delay must be >= 1 sample (timed commands), got {delay!r}')
+    if not 0.0 <= stall_probability < 1.0:
+        raise ValueError(f'stall_probability must be in [0, 1), got {stall_probability!r}')
+    lo, hi = stall_length
+    if not 1 <= lo <= hi:
+        raise ValueError(f'stall_length must be 1 <= min <= max, got {stall_length!r}')
+    rng = random.Random(seed)
+    env = scenario.make_environment()
+    plant = scenario.make_plant()
+    est = VelocityEstimator(scenario.dt, scenario.velocity_cutoff_hz)
+    limit = scenario.max_effort
+    pas = Passivator(scenario.dt, method, 'dissipative', scenario.guards,
+                     memory_resolution=scenario.resolution, command_delay=delay,
+                     unanswered='zero', max_effort=limit if knows_limit else math.inf,
+                     prediction=prediction)
+    due: dict[int, float] = {}
+    x = np.zeros(steps)
+    work = np.zeros(steps)
+    applied_prev = 0.0
+    stall = 0
+    unanswered = 0
+    surface = env.surface
+    for k in range(steps):
+        y = quantize(plant.position, scenario.resolution)
+        v = est.update(y)
+        x[k] = y
+        pas.observe(y, applied_prev)
+        if stall == 0 and rng.random() < stall_probability:
+            stall = rng.randint(lo, hi)
+        if stall:
+            stall -= 1
+            unanswered += 1
+        else:
+            due[k + delay] = pas.control(y, v, surface, env.force(y, v))
+        tau = saturate(-due.pop(k, 0.0), limit)
+        plant.step(tau)
+        applied_prev = -tau
+        work[k] = applied_prev
+    energy = np.zeros(steps)
+    energy[1:] = np.cumsum(work[:-1] * np.diff(x))
+    inside = x > surface
+    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + delay
+    exits = exits[exits < steps]
+    return StallResult(energy[exits], float(x.max() - surface), unanswered, steps)

@@ -1,0 +1,85 @@
+"""How a host that stalls affects passivity on a device with timed commands (offline).
+
+Usage: ``stall_study --out DIR [--seeds 30] [--scenario pendulum] [--delay 2]``
+
+Runs :func:`edcc_ros.core.stalls.simulate_stalls` for EDCC and TDPA under several stall
+patterns, for three passivation set-ups: timed commands only (``command_delay`` and
+``unanswered: zero``), plus the actuator limit (``max_effort``), plus the acceleration
+prediction (what ``edcc_ros.graph.use_hardware`` configures). Writes ``DIR/stalls.json``
+and prints a table: per case the worst wall-exit energy over the seeds, and in how many
+runs an exit fell below the tolerance of the end-to-end test (one encoder count of travel
+under the full effort limit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import sys
+import time
+from typing import Any, Sequence
+
+from edcc_ros.core.scenarios import get_scenario, SCENARIOS
+from edcc_ros.core.stalls import simulate_stalls
+from edcc_ros.tools.plotting import format_value
+
+#: (label, knows_limit, prediction)
+SETUPS = (('timed commands only', False, 'velocity'),
+          ('+ effort limit', True, 'velocity'),
+          ('+ effort limit + acceleration', True, 'acceleration'))
+#: (stall probability per sample, (shortest, longest) stall [samples])
+STALLS = ((0.0, (1, 1)), (0.03, (1, 6)), (0.03, (3, 10)), (0.1, (1, 6)))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='stall_study', description=__doc__.splitlines()[0])
+    ap.add_argument('--out', type=Path, required=True, help='output directory')
+    ap.add_argument('--seeds', type=int, default=30, help='runs per case (seeds 0..N-1)')
+    ap.add_argument('--scenario', default='pendulum', choices=tuple(SCENARIOS))
+    ap.add_argument('--delay', type=int, default=2, help='command_delay D [samples], >= 1')
+    ap.add_argument('--steps', type=int, default=4000, help='samples per run')
+    args = ap.parse_args(argv)
+    if args.seeds < 1 or args.delay < 1 or args.steps < 100:
+        ap.error('--seeds and --delay must be >= 1, --steps >= 100')
+    sc = get_scenario(args.scenario)
+    tolerance = sc.resolution * sc.max_effort
+    args.out.mkdir(parents=True, exist_ok=True)
+    cases: list[dict[str, Any]] = []
+    total = len(STALLS) * len(SETUPS) * 2
+    t0 = time.monotonic()
+    for p, length in STALLS:
+        for method in ('edcc', 'tdpa'):
+            for label, knows_limit, prediction in SETUPS:
+                worst, below, unanswered = [], 0, 0
+                for seed in range(args.seeds):
+                    r = simulate_stalls(sc, method, args.delay, p, length, seed, args.steps,
+                                        knows_limit, prediction)
+                    w = float(r.exit_energy.min()) if len(r.exit_energy) else 0.0
+                    worst.append(w)
+                    below += w < -tolerance
+                    unanswered += r.unanswered
+                cases.append({'stall_probability': p, 'stall_length': list(length),
+                              'method': method, 'setup': label, 'knows_limit': knows_limit,
+                              'prediction': prediction, 'worst_exit_energy_J': min(worst),
+                              'runs_below_tolerance': below, 'runs': args.seeds,
+                              'unanswered_fraction': unanswered / (args.seeds * args.steps)})
+                print(f'[{len(cases)}/{total}] stalls {p:g} x {length[0]}-{length[1]} '
+                      f'{method} {label}: worst exit {min(worst) * 1e3:+.3f} mJ, {below}/'
+                      f'{args.seeds} runs below -{tolerance * 1e3:.2f} mJ '
+                      f'({time.monotonic() - t0:.0f} s)', file=sys.stderr, flush=True)
+    doc = {'scenario': sc.name, 'delay': args.delay, 'steps': args.steps,
+           'tolerance_J': tolerance, 'cases': cases}
+    (args.out / 'stalls.json').write_text(json.dumps(doc, indent=2) + '\n')
+    print('| stalls (p, length) | method | set-up | worst exit [mJ] | runs below tolerance |')
+    print('|---|---|---|---|---|')
+    for c in cases:
+        print(f'| {c["stall_probability"]:g}, {c["stall_length"][0]}-{c["stall_length"][1]} '
+              f'| {c["method"]} | {c["setup"]} | {format_value(c["worst_exit_energy_J"] * 1e3)}'
+              f' | {c["runs_below_tolerance"]}/{c["runs"]} |')
+    print(f'wrote {args.out / "stalls.json"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
