@@ -191,9 +191,10 @@ class FakeSerial:
         self.closed = True
 
 
-def test_fuzz_driver_never_sends_a_command_outside_the_limit():
+@pytest.mark.parametrize('command_delay', [0, 2])
+def test_fuzz_driver_never_sends_a_command_outside_the_limit(command_delay):
     """Garbage from the device and absurd commands from ROS: every frame the driver writes is
-    valid, and no command exceeds the torque limit."""
+    valid, and no command exceeds the torque limit; held or timed."""
     rng = random.Random(3)
     random.seed(3)
     conv = JointConversion(max_effort=1.5)           # full scale 2.5 N·m, limit 1.5 N·m
@@ -219,8 +220,8 @@ def test_fuzz_driver_never_sends_a_command_outside_the_limit():
     def clock():
         t[0] += 1_000_000
         return t[0]
-    core = DriverCore(backend, conv, DriverConfig(command_timeout=0.5, auto_enable=True),
-                      clock=clock)
+    core = DriverCore(backend, conv, DriverConfig(command_timeout=0.5, auto_enable=True,
+                                                  command_delay=command_delay), clock=clock)
     readings = 0
     efforts = (1e9, -1e9, math.nan, math.inf, -math.inf, 1.4999, -1.6, 0.3, 2.5, -2.5)
     while fake.pending or fake.rx:
@@ -238,6 +239,9 @@ def test_fuzz_driver_never_sends_a_command_outside_the_limit():
     values = [c.command for c in fake.commands]
     assert max(abs(v) for v in values) == limit       # saturated commands reached the limit
     assert all(c.command == 0 for c in fake.commands if not c.enable)
+    # Timed only while driving (a disable or stop is always held), and only if asked.
+    assert any(c.timed for c in fake.commands) == bool(command_delay)
+    assert not any(c.timed for c in fake.commands if not c.enable)
     st = core.status()
     assert st['crc_errors'] > 0 and st['frame_errors'] > 0
     assert st['repeated_samples'] > 0 and st['skipped_samples'] > 0
