@@ -4,12 +4,12 @@ Pairs each ``joint_states`` message with the ``environment/effort`` of the same 
 arrival order), runs :class:`edcc_ros.core.passivation.Passivator`, and publishes
 ``effort_command`` (``effort = [-f]``) and ``~/state`` (docs/interfaces.md).
 
-**Run-time switching.** ``method``, ``variant``, ``velocity_threshold`` and ``max_force`` may be
-set while running (``ros2 param set``, or any client of the parameter services). A switch
-takes effect at the next sample; the energy observer and the EDCC memory are kept (they are a
-record of the interaction, not of the method), and on that first sample the passivation
-force moves by at most ``max_force``. ``~/reset`` (std_srvs/Trigger) clears observer and
-memory; do it out of contact.
+**Run-time switching.** ``method``, ``variant``, ``velocity_threshold``, ``max_force`` and
+``max_effort`` (change it with the driver's) may be set while running (``ros2 param set``, or
+any client of the parameter services). A switch takes effect at the next sample; the energy
+observer and the EDCC memory are kept (they are a record of the interaction, not of the
+method), and on that first sample the passivation force moves by at most ``max_force``.
+``~/reset`` (std_srvs/Trigger) clears observer and memory; do it out of contact.
 """
 
 from __future__ import annotations
@@ -53,8 +53,8 @@ class PassivationNode(GraphNode):
           'prediction spans them (0: the paper\'s eq. 8); with device_driver, its own '
           'command_delay', read_only=True, low=0, high=100)
         d('max_effort', 0.0, 'the actuator\'s effort limit [N·m or N]: predict with the '
-          'force it can apply (f_c and f clipped); 0 for none (the paper\'s controller)',
-          read_only=True, low=0.0, high=1e9)
+          'force it can apply (f_c and f clipped); 0 for none (the paper\'s controller); '
+          'change it with the driver\'s', low=0.0, high=1e9)
         d('prediction', 'velocity', "how the motion is extrapolated over the prediction "
           "horizon: 'velocity' (eq. 8) or 'acceleration' (with command_delay, into stiff "
           'walls)', read_only=True, choices=PREDICTIONS)
@@ -126,6 +126,8 @@ class PassivationNode(GraphNode):
             self._pending_switch = True
         if 'velocity_threshold' in changes or 'max_force' in changes:
             self.pas.set_guards(self._make_guards(v))
+        if 'max_effort' in changes:
+            self.pas.max_effort = v['max_effort'] if v['max_effort'] > 0 else math.inf
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
         self.pas.reset()
