@@ -253,11 +253,17 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     """driver + emulator + the real virtual_environment and passivation, in real time.
 
     The interaction must stay passive: at every exit from the wall the energy absorbed (from
-    the device's own record of applied effort and encoder positions) is not below zero by more
-    than one encoder count of travel under the full effort limit, 2 N·m x 1.53e-4 rad =
-    0.31 mJ. With a delay of D samples the last force of a contact acts D samples after the
-    exit, so the energy is taken there. For scale: the fall brings 23 mJ into the wall, and
-    with held instead of timed commands exits reached -0.5 to -34 mJ here.
+    the device's own record of applied effort and encoder positions) must not be below zero
+    by more than what the encoder lets one prediction know. The passivation predicts D + 1
+    intervals at constant acceleration from quantized positions: velocity within one count
+    per sample, acceleration within two, and each realized displacement within one count, so
+    interval j (0..D) is known to (2j + 4) counts and the energy to F q (D + 1)(D + 4) =
+    2 N·m x 1.53e-4 rad x 18 = 5.5 mJ (the jerk term is 0.004 counts here). Most exits must
+    also be within one count under full effort (0.31 mJ). With a delay of D samples the last
+    force of a contact acts D samples after the exit, so the energy is taken there.
+
+    For scale: a contact stores up to 28 mJ; with held instead of timed commands exits
+    reached -0.5 to -34 mJ here, and with timed commands but the paper's prediction, -100 mJ.
     """
     from edcc_ros.core.records import build_record
     from edcc_ros.graph import (HARDWARE_COMMAND_DELAY, scenario_parameters, use_hardware,
@@ -337,9 +343,11 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
           f'deadlines {d["missed_deadlines"]}, watchdog trips {d["watchdog_trips"]}')
     assert n >= 3000 and x.max() > sc.surface
     assert len(energy) == n and np.all(np.isfinite(energy))
-    tolerance = conv.resolution * conv.max_effort
-    assert tolerance == pytest.approx(3.07e-4, rel=1e-2)
+    count = conv.resolution * conv.max_effort
+    assert count == pytest.approx(3.07e-4, rel=1e-2)
+    tolerance = count * (delay + 1) * (delay + 4)
     # The pendulum falls back onto the wall again and again: several exits to check.
     assert len(exits) >= 3
     assert energy[exits].min() >= -tolerance, energy[exits]
+    assert np.mean(energy[exits] >= -count) >= 0.75, energy[exits]
     assert int(d['watchdog_trips']) == 0

@@ -7,8 +7,9 @@ patterns, for three passivation set-ups: timed commands only (``command_delay`` 
 ``unanswered: zero``), plus the actuator limit (``max_effort``), plus the acceleration
 prediction (what ``edcc_ros.graph.use_hardware`` configures). Writes ``DIR/stalls.json``
 and prints a table: per case the worst wall-exit energy over the seeds, and in how many
-runs an exit fell below the tolerance of the end-to-end test (one encoder count of travel
-under the full effort limit).
+runs an exit fell below one encoder count of travel under the full effort limit, and below
+the end-to-end test's bound, what the encoder lets one prediction know
+(``max_effort · resolution · (D + 1)(D + 4)``; docs/device-driver.md).
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.seeds < 1 or args.delay < 1 or args.steps < 100:
         ap.error('--seeds and --delay must be >= 1, --steps >= 100')
     sc = get_scenario(args.scenario)
-    tolerance = sc.resolution * sc.max_effort
+    count = sc.resolution * sc.max_effort
+    bound = count * (args.delay + 1) * (args.delay + 4)
     args.out.mkdir(parents=True, exist_ok=True)
     cases: list[dict[str, Any]] = []
     total = len(STALLS) * len(SETUPS) * 2
@@ -51,32 +53,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     for p, length in STALLS:
         for method in ('edcc', 'tdpa'):
             for label, knows_limit, prediction in SETUPS:
-                worst, below, unanswered = [], 0, 0
+                worst, below, beyond, unanswered = [], 0, 0, 0
                 for seed in range(args.seeds):
                     r = simulate_stalls(sc, method, args.delay, p, length, seed, args.steps,
                                         knows_limit, prediction)
                     w = float(r.exit_energy.min()) if len(r.exit_energy) else 0.0
                     worst.append(w)
-                    below += w < -tolerance
+                    below += w < -count
+                    beyond += w < -bound
                     unanswered += r.unanswered
                 cases.append({'stall_probability': p, 'stall_length': list(length),
                               'method': method, 'setup': label, 'knows_limit': knows_limit,
                               'prediction': prediction, 'worst_exit_energy_J': min(worst),
-                              'runs_below_tolerance': below, 'runs': args.seeds,
+                              'runs_below_one_count': below,
+                              'runs_below_prediction_bound': beyond, 'runs': args.seeds,
                               'unanswered_fraction': unanswered / (args.seeds * args.steps)})
                 print(f'[{len(cases)}/{total}] stalls {p:g} x {length[0]}-{length[1]} '
                       f'{method} {label}: worst exit {min(worst) * 1e3:+.3f} mJ, {below}/'
-                      f'{args.seeds} runs below -{tolerance * 1e3:.2f} mJ '
+                      f'{args.seeds} runs below -{count * 1e3:.2f} mJ, {beyond} below '
+                      f'-{bound * 1e3:.2f} mJ '
                       f'({time.monotonic() - t0:.0f} s)', file=sys.stderr, flush=True)
     doc = {'scenario': sc.name, 'delay': args.delay, 'steps': args.steps,
-           'tolerance_J': tolerance, 'cases': cases}
+           'one_count_J': count, 'prediction_bound_J': bound, 'cases': cases}
     (args.out / 'stalls.json').write_text(json.dumps(doc, indent=2) + '\n')
-    print('| stalls (p, length) | method | set-up | worst exit [mJ] | runs below tolerance |')
-    print('|---|---|---|---|---|')
+    print(f'| stalls (p, length) | method | set-up | worst exit [mJ] | runs below '
+          f'-{count * 1e3:.2f} mJ | below -{bound * 1e3:.2f} mJ |')
+    print('|---|---|---|---|---|---|')
     for c in cases:
         print(f'| {c["stall_probability"]:g}, {c["stall_length"][0]}-{c["stall_length"][1]} '
               f'| {c["method"]} | {c["setup"]} | {format_value(c["worst_exit_energy_J"] * 1e3)}'
-              f' | {c["runs_below_tolerance"]}/{c["runs"]} |')
+              f' | {c["runs_below_one_count"]}/{c["runs"]} '
+              f'| {c["runs_below_prediction_bound"]}/{c["runs"]} |')
     print(f'wrote {args.out / "stalls.json"}')
     return 0
 
