@@ -159,12 +159,21 @@ def test_run_experiment_drives_the_real_driver_against_the_emulator(tmp_path):
     m = run_experiment(tmp_path, '--device', 'emulator', '--scenario', 'pendulum',
                        '--method', 'edcc', '--duration', '1.0', timeout=120)
     assert m['states_received'] > 100  # the loop closed through the real passivation
+    # Released only once every observer had matched joint_states: the runner's collector
+    # too (it used to miss them all in about one run in five).
+    assert m['samples_published'] > 500 and int(m['driver']['joint_states_subscribers']) >= 4
     from rosbags.rosbag2 import Reader
     with Reader(tmp_path / 'bag') as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts['/joint_states'] > 500 and counts['/effort_command'] > 100
-    assert (tmp_path / 'device.npz').is_file()
+    # The wall held (surface at 0.5 rad): the loop's three nodes share one process by
+    # default; one process each left so many samples unanswered that the lever fell through
+    # it to 2-6 rad. From the emulator's own record, as the collector may miss samples.
+    import numpy as np
+    x = np.load(tmp_path / 'device.npz')['position']
+    loop_log = tmp_path / 'virtual_environment+passivation+device_driver.log'
+    assert len(x) > 500 and 0.5 < x.max() < 1.0, loop_log.read_text()[-2000:]
     log = (tmp_path / 'emulator.log').read_text()
     received = int(re.search(r'received (\d+) commands', log)[1])
     assert received > 500
-    assert 'Traceback' not in (tmp_path / 'device_driver.log').read_text()
+    assert 'Traceback' not in loop_log.read_text()

@@ -19,6 +19,9 @@ from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 
+# Re-exported: the nodes' run() and the tools use them from here.
+from edcc_ros.realtime import apply_realtime_priority, realtime_priority  # noqa: F401
+
 MODES = ('lockstep', 'realtime')
 
 #: Lockstep: nothing may be lost, the graph paces itself; depth covers slow observers.
@@ -174,37 +177,6 @@ def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event,
             executor.spin_once(timeout_sec=0.05)
     finally:
         executor.shutdown(timeout_sec=0.5)
-
-
-def realtime_priority() -> int:
-    """``EDCC_ROS_RT_PRIORITY``: SCHED_FIFO priority (1-99) of a node process; 0 is off."""
-    raw = os.environ.get('EDCC_ROS_RT_PRIORITY', '0')
-    try:
-        prio = int(raw)
-    except ValueError:
-        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be an integer 0-99, got {raw!r}') from None
-    if not 0 <= prio <= 99:
-        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be 0-99, got {prio}')
-    return prio
-
-
-def apply_realtime_priority() -> int:
-    """Put this process under SCHED_FIFO if ``EDCC_ROS_RT_PRIORITY`` asks for it.
-
-    Called before ``rclpy.init``, so every thread created afterwards (the device loop, the
-    executor, the DDS receive threads) inherits the policy: a sample is not queued behind
-    other processes' work. Needs root or an rtprio limit; without it the node runs at normal
-    priority and says so. :returns: the priority in force (0 if none).
-    """
-    prio = realtime_priority()
-    if prio and hasattr(os, 'sched_setscheduler'):
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-        except OSError as exc:
-            print(f'warning: SCHED_FIFO {prio} refused ({exc}); normal priority',
-                  file=sys.stderr)
-            return 0
-    return prio
 
 
 def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None,

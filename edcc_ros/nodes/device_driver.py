@@ -253,6 +253,8 @@ class DeviceDriver(GraphNode):
     def diagnostics(self) -> dict[str, Any]:
         st = self.core.status()
         st['malformed_commands'] = self.bad_commands
+        # Matched readers of joint_states: a runner releases the device once all are there.
+        st['joint_states_subscribers'] = self._pub.get_subscription_count()
         st['finished'] = int(self.finished)
         return st
 

@@ -41,6 +41,7 @@ from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_c
                                            STATUS_RX_ERROR, STATUS_WATCHDOG, TIMED_WINDOW)
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
+from edcc_ros.realtime import apply_realtime_priority
 
 
 @dataclass(frozen=True)
@@ -366,6 +367,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     def release(*_: object) -> None:
         emu.hold = False
     signal.signal(signal.SIGUSR1, release)
+    try:
+        # Before its thread starts, which inherits it: a device keeps its own clock, so the
+        # emulated one may run above the host's loop (EDCC_ROS_RT_PRIORITY; 0 or unset: off).
+        apply_realtime_priority()
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
     port = emu.open_port()
     print(f'port: {port}', flush=True)
     print('driver parameters: ' + ' '.join(

@@ -69,9 +69,18 @@ class Collector:
             for st in msg.status:
                 self.timing = {kv.key: kv.value for kv in st.values}
 
+        #: The device driver's latest diagnostics (hardware and the emulator).
+        self.driver: dict[str, str] = {}
+
+        def on_driver(msg: Any) -> None:
+            for st in msg.status:
+                self.driver = {kv.key: kv.value for kv in st.values}
+
         self.node.create_subscription(JointState, 'joint_states', on_js, qos)
         self.node.create_subscription(JointState, 'passivation/state', on_state, qos)
         self.node.create_subscription(DiagnosticArray, 'sim_device/timing', on_timing,
+                                      DIAGNOSTICS_QOS)
+        self.node.create_subscription(DiagnosticArray, 'device_driver/diagnostics', on_driver,
                                       DIAGNOSTICS_QOS)
 
     def steps_per_s(self) -> float:
@@ -90,6 +99,12 @@ def cpu_seconds(pid: int) -> float:
     except OSError:
         return float('nan')
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+#: The process layout of a real-time run on hardware or the emulator, unless --group is given.
+HARDWARE_GROUP = ('virtual_environment,passivation,device_driver',)
+#: SCHED_FIFO priority of that process unless EDCC_ROS_RT_PRIORITY is set (0 turns it off).
+HARDWARE_RT_PRIORITY = 20
 
 
 def process_groups(graph: Sequence[Any], groups: Sequence[str]) -> list[list[Any]]:
@@ -128,9 +143,13 @@ def _subprocess_env() -> dict[str, str]:
     return env
 
 
-def _spawn(argv: list[str], log: Path) -> 'subprocess.Popen[bytes]':
+def _spawn(argv: list[str], log: Path,
+           extra_env: dict[str, str] | None = None) -> 'subprocess.Popen[bytes]':
     """Start ``python ARGV...`` with this run's environment, output to ``log``."""
-    return subprocess.Popen([sys.executable, *argv], env=_subprocess_env(),
+    env = _subprocess_env()
+    for key, value in (extra_env or {}).items():
+        env.setdefault(key, value)
+    return subprocess.Popen([sys.executable, *argv], env=env,
                             stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
 
 
@@ -215,8 +234,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         name = '+'.join(g.name for g in group)
         argv = (['-m', group[0].module] if len(group) == 1 else
                 ['-m', 'edcc_ros.nodes.compose', *(g.name for g in group)])
+        # A device in real time: the process with the device driver asks for SCHED_FIFO
+        # (refused without the privilege: normal priority, with a warning in its log),
+        # unless EDCC_ROS_RT_PRIORITY says otherwise. Its watchdog latches zero torque after
+        # 50 ms without an answer, which a busy two-core machine otherwise reaches.
+        rt = ({'EDCC_ROS_RT_PRIORITY': str(HARDWARE_RT_PRIORITY)}
+              if hardware and any(g.name == device_node for g in group) else None)
         procs[name] = _spawn([*argv, '--ros-args', '--params-file', str(params_file)],
-                             out / f'{name}.log')
+                             out / f'{name}.log', rt)
         return name
 
     emulator: subprocess.Popen[bytes] | None = None
@@ -226,7 +251,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             # Held still until the loop is closed, then released (SIGUSR1).
             emulator = _spawn(['-m', 'edcc_ros.tools.device_emulator', '--scenario',
                                args.scenario, '--link', str(out / 'device'), '--hold',
-                               '--record', str(out / 'device.npz')], out / 'emulator.log')
+                               '--record', str(out / 'device.npz')], out / 'emulator.log',
+                              {'EDCC_ROS_RT_PRIORITY': str(HARDWARE_RT_PRIORITY + 10)})
             procs['emulator'] = emulator
             _wait_for_path(out / 'device', deadline)
         if not args.no_bag:
@@ -244,7 +270,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 executor.add_node(node)
             device = device_node
         else:
-            groups = process_groups(graph, args.group or [])
+            # In real time the loop's three nodes share one process by default: three Python
+            # processes on two cores leave the passivation too many samples unanswered.
+            groups = process_groups(graph, args.group if args.group is not None
+                                    else list(HARDWARE_GROUP) if hardware else [])
             device_group = next(g for g in groups if any(s.name == device_node for s in g))
             for group in groups:
                 if group is not device_group:
@@ -273,7 +302,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             if hardware:
                 # Real time on the device's clock: release once the loop is closed, then run
                 # for the duration (the driver runs until stopped).
-                if released == math.inf and len(collector.states) > 100:
+                # Release once the loop is closed and the driver's joint_states reach every
+                # subscriber (the nodes, this collector, the recorder): discovery can match a
+                # late observer seconds after the first sample, and it would miss the start.
+                matched = int(collector.driver.get('joint_states_subscribers', '0'))
+                if (released == math.inf and len(collector.states) > 100
+                        and matched >= 2 + observers):
                     released = time.monotonic()
                     if emulator is not None:
                         emulator.send_signal(signal.SIGUSR1)
@@ -327,6 +361,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     metrics['samples_published'] = len(collector.joint_states)
     metrics['states_received'] = len(collector.states)
     metrics['timing'] = collector.timing
+    if hardware:
+        metrics['driver'] = collector.driver
     if not args.no_bag:
         metrics['bag'] = str(out / 'bag')
     metrics['steps_per_s'] = collector.steps_per_s()
@@ -354,7 +390,8 @@ def parser() -> argparse.ArgumentParser:
                     help='all nodes in this one process, on one executor')
     ap.add_argument('--group', action='append', metavar='NODE,NODE',
                     help='run these graph nodes together in one process (repeatable); '
-                    'the others run one per process')
+                    'the others run one per process. Default with --device emulator|serial: '
+                    f'{HARDWARE_GROUP[0]} (--group device_driver runs each node alone)')
     ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
                     help='override a node parameter (repeatable)')
     ap.add_argument('--device', default='sim', choices=('sim', 'emulator', 'serial'),
