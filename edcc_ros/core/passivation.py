@@ -112,7 +112,7 @@ class Passivator:
                  'velocity_guard_count', 'force_guard_count', 'switch_limit_count',
                  'passivation_count', 'steps', '_switch_pending', '_mode', 'command_delay',
                  '_in_flight', '_slot', 'unanswered', '_answered', 'max_effort',
-                 'prediction', '_x1', '_x2', '_seen', 'acceleration')
+                 'prediction', '_x1', '_x2', '_seen', 'acceleration', '_accelerating')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
@@ -121,6 +121,7 @@ class Passivator:
                  prediction: str = 'velocity') -> None:
         self.dt = positive('time step dt', dt)
         self.prediction = choice('prediction', prediction, PREDICTIONS)
+        self._accelerating = self.prediction == 'acceleration'
         self.max_effort = positive_or_inf('max_effort', max_effort)
         self.unanswered = choice('unanswered', unanswered, UNANSWERED)
         if not 0 <= command_delay <= 100:
@@ -205,11 +206,12 @@ class Passivator:
         :returns: E[k] [J].
         """
         self.energy = self.observer.update(position, applied_force_prev)
-        if self._seen >= 2:
-            self.acceleration = (position - 2.0 * self._x1 + self._x2) / (self.dt * self.dt)
-        else:
-            self._seen += 1
-        self._x2, self._x1 = self._x1, position
+        if self._accelerating:
+            if self._seen >= 2:
+                self.acceleration = (position - 2.0 * self._x1 + self._x2) / (self.dt * self.dt)
+            else:
+                self._seen += 1
+            self._x2, self._x1 = self._x1, position
         delay = self.command_delay
         if delay:
             if not self._answered:
@@ -242,7 +244,7 @@ class Passivator:
         memory.record(error, energy)
         power_dt = velocity * dt
         delay = self.command_delay
-        if self.prediction == 'acceleration':
+        if self._accelerating:
             a_dt = self.acceleration * dt
             in_flight = self._in_flight
             slot = self._slot
