@@ -30,6 +30,7 @@ sim_device:
     latency_samples: 300000     # real time: command arrival latencies kept (preallocated)
     latency_file: ''            # real time: .npy of the arrival latencies [ns] at the end
     timing_file: ''             # JSON of the final timing counters and latency quantiles
+    command_delay: 0            # [samples] real time: D >= 1 timed commands (as device_driver)
 virtual_environment:
   ros__parameters:
     mode: lockstep

@@ -72,22 +72,33 @@ def driver_parameters(scenario: Scenario, port: str, auto_enable: bool) -> dict[
 HARDWARE_COMMAND_DELAY = 2
 
 
+def use_timed_commands(params: dict[str, dict[str, Any]], device: str, command_delay: int,
+                       max_effort: float) -> None:
+    """Make ``device`` (``sim_device`` in real time, or ``device_driver``) apply the answer to
+    sample k over exactly [k+D, k+D+1], and the passivation predict across that D.
+
+    The device's and the passivation's ``command_delay`` must be the same D: the device makes
+    the delay D exactly and the passivation predicts across it, knowing that a sample it does
+    not answer in time gets zero force, with the device's effort limit, and at constant
+    acceleration (over D + 1 samples the velocity at a stiff wall changes a lot). D = 0 is
+    the held command and the paper's prediction.
+    """
+    params.setdefault(device, {})['command_delay'] = command_delay
+    pas = params['passivation']
+    pas['command_delay'] = command_delay
+    pas['unanswered'] = 'zero' if command_delay else 'hold'
+    pas['max_effort'] = float(max_effort) if command_delay and math.isfinite(max_effort) \
+        else 0.0
+    pas['prediction'] = 'acceleration' if command_delay else 'velocity'
+
+
 def use_hardware(params: dict[str, dict[str, Any]], scenario: Scenario, port: str,
                  auto_enable: bool, command_delay: int = HARDWARE_COMMAND_DELAY) -> None:
-    """Point ``params`` (from :func:`scenario_parameters`) at ``device_driver`` on ``port``.
-
-    The driver's and the passivation's ``command_delay`` must be the same D: the driver makes
-    the delay D exactly (timed commands) and the passivation predicts across it, knowing that
-    a sample it does not answer in time gets zero force, with the driver's effort limit, and
-    at constant acceleration (over D + 1 samples the velocity at a stiff wall changes a lot).
-    """
+    """Point ``params`` (from :func:`scenario_parameters`) at ``device_driver`` on ``port``,
+    with timed commands (:func:`use_timed_commands`)."""
     driver = driver_parameters(scenario, port, auto_enable)
-    driver['command_delay'] = command_delay
     params.setdefault('device_driver', {}).update(driver)
-    params['passivation']['command_delay'] = command_delay
-    params['passivation']['unanswered'] = 'zero' if command_delay else 'hold'
-    params['passivation']['max_effort'] = float(driver['max_effort'])
-    params['passivation']['prediction'] = 'acceleration' if command_delay else 'velocity'
+    use_timed_commands(params, 'device_driver', command_delay, driver['max_effort'])
 
 
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:

@@ -177,3 +177,53 @@ def test_run_experiment_drives_the_real_driver_against_the_emulator(tmp_path):
     received = int(re.search(r'received (\d+) commands', log)[1])
     assert received > 500
     assert 'Traceback' not in loop_log.read_text()
+
+
+def test_sim_device_timed_commands_act_exactly_d_samples_later_or_not_at_all(tmp_path, ros):
+    """sim_device in real time with command_delay 2, answered by this test: each answer
+    encodes the stamp of the sample it answers, so the effort a sample reports says which
+    answer acted over the interval before it. It must be the answer to the sample three
+    before (D + 1: the interval [k+D, k+D+1] ends at sample k+D+1), or zero; never an answer
+    held over a second interval."""
+    delay = 2
+    proc = start_node('edcc_ros.nodes.sim_device', tmp_path / 'sim.log', 'scenario:=pendulum',
+                      'mode:=realtime', 'duration:=1.5', f'command_delay:={delay}',
+                      'wait_for_subscribers:=1', 'divergence_limit:=1e9')
+    samples = []                                     # (stamp, effort applied before it)
+    pub = ros.node.create_publisher(JointState, 'effort_command', REALTIME_QOS)
+    out = JointState()
+    out.name = ['joint']
+    out.effort = [0.0]
+
+    def code(ns):
+        return 0.1 + ((ns // 1000) % 100_000) * 1e-6   # unique within 100 ms, exact in f64
+
+    def on_state(msg):
+        ns = stamp_ns(msg.header.stamp)
+        samples.append((ns, msg.effort[0]))
+        out.header.stamp = msg.header.stamp
+        out.effort[0] = code(ns)
+        pub.publish(out)
+    from edcc_ros.nodes.common import OBSERVER_QOS
+    ros.node.create_subscription(JointState, 'joint_states', on_state, OBSERVER_QOS)
+    try:
+        ros.spin_until(lambda: proc.poll() is not None, 60, 'sim_device finished')
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, (tmp_path / 'sim.log').read_text()
+    stamps = [s for s, _ in samples]
+    checked = exact = 0
+    for j, (ns, effort) in enumerate(samples):
+        if effort == 0.0:
+            continue
+        # Which answer acted: the sample whose code it is, among the last few received.
+        k = next(i for i in range(j - 1, max(j - 12, -1), -1) if code(stamps[i]) == effort)
+        checked += 1
+        # D + 1 samples before, or fewer received if the test missed one in between;
+        # never more: that would be an answer applied late or held.
+        assert j - k <= delay + 1 and samples[j - 1][1] != effort, (j, k)
+        exact += j - k == delay + 1
+    assert checked > 1000 and exact >= 0.95 * checked
+    timing = (tmp_path / 'sim.log').read_text()
+    assert int(re.search(r'late_commands=(\d+)', timing)[1]) < 0.5 * checked

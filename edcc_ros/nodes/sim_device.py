@@ -15,6 +15,11 @@ closed), then runs ``duration``. At the deadline of sample k+1 the simulated pla
 exactly the lockstep one, otherwise the command is counted *late* (it answers an older sample:
 one more sample of delay) and, if none has ever arrived, *missing* (zero effort). The counts
 are published on ``~/timing`` (DiagnosticArray, 1 Hz) and logged at the end.
+
+*Timed commands* (real time, ``command_delay`` D >= 1), as ``device_driver`` has them: the
+answer to sample k acts over exactly [k+D, k+D+1] if it arrived before sample k+D was
+published, and an interval whose answer did not gets zero (counted *late*). The delay is then
+the constant the passivation predicts across (its ``command_delay`` D, ``unanswered: zero``).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from sensor_msgs.msg import JointState
 
+from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant, SimulatedDevice
 from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
 from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, finite_list, GraphNode, MODES,
@@ -72,6 +78,11 @@ class SimDevice(GraphNode):
         self._msg.effort = [0.0]
         self._lock = threading.Lock()
         self._latest_cmd: tuple[int, float] | None = None
+        # Timed commands: answers by the stamp of the sample they answer, and the stamps of
+        # the last D + 1 samples published (a ring; no allocation per sample).
+        self._delay: int = v['command_delay']
+        self._answers: dict[int, float] = {}
+        self._stamps = [-1] * max(self._delay, 1)
         self._waiting_ns = -1
         self._last_publish = 0.0
         self.create_timer(1.0, self._publish_timing)
@@ -156,10 +167,16 @@ class SimDevice(GraphNode):
           '(JSON) at the end; empty for none', read_only=True)
         d('resend_timeout', 0.2, 'lockstep: re-publish a sample unanswered this long [s]',
           low=0.001, high=60.0)
+        d('command_delay', 0, 'real time: 0 integrates [k, k+1] under the newest command by '
+          'the deadline; D >= 1: the answer to sample k acts over exactly [k+D, k+D+1], zero '
+          'if it came after sample k+D [samples]', read_only=True, low=0, high=TIMED_WINDOW)
 
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name == 'mode' and value not in MODES:
             raise ValueError(f'mode must be one of {MODES}, got {value!r}')
+        if name in ('mode', 'command_delay') and pending['command_delay'] and \
+                pending['mode'] != 'realtime':
+            raise ValueError('command_delay is for real time; lockstep answers every sample')
 
     def _apply(self, changes: dict[str, Any]) -> None:
         if 'resend_timeout' in changes:
@@ -232,6 +249,11 @@ class SimDevice(GraphNode):
                 self._latency_n = i + 1
             with self._lock:
                 self._latest_cmd = (ns, effort)
+                if self._delay:
+                    answers = self._answers
+                    answers[ns] = effort
+                    if len(answers) > 64:           # answers to samples long gone
+                        del answers[min(answers)]
             return
         if ns != self._waiting_ns or self.finished:
             if not self.finished and ns > self._waiting_ns:
@@ -259,6 +281,11 @@ class SimDevice(GraphNode):
         next_tick = time.monotonic_ns()
         waiting = -1
         connected = False
+        timed = self._delay
+        stamps = self._stamps
+        answers = self._answers
+        published = 0
+        due = 0.0
         try:
             while not self.finished:
                 if not connected:
@@ -267,18 +294,39 @@ class SimDevice(GraphNode):
                         connected = self._latest_cmd is not None
                     waiting = -1
                 if waiting >= 0:
-                    with self._lock:
-                        cmd = self._latest_cmd
-                    if cmd is None:
-                        self.missing += 1
-                        effort = 0.0  # nothing ever arrived: the actuator stays off
+                    if timed:
+                        effort = due
                     else:
-                        if cmd[0] != waiting:
-                            self.late += 1  # the answer to this sample missed its deadline
-                        effort = cmd[1]  # the latest command received by the deadline
+                        with self._lock:
+                            cmd = self._latest_cmd
+                        if cmd is None:
+                            self.missing += 1
+                            effort = 0.0  # nothing ever arrived: the actuator stays off
+                        else:
+                            if cmd[0] != waiting:
+                                self.late += 1  # the answer to this sample missed its deadline
+                            effort = cmd[1]  # the latest command received by the deadline
                     if not self._advance(effort):
                         break
+                if timed:
+                    # Sample j is about to be published: [j, j+1] gets the answer to sample
+                    # j - D if it is here now, else zero. stamps[j % D] still holds j - D's.
+                    slot = published % timed
+                    due = 0.0
+                    if connected:
+                        due_ns = stamps[slot]
+                        with self._lock:
+                            answer = answers.pop(due_ns, None)
+                            while answers and min(answers) < due_ns:
+                                del answers[min(answers)]   # came after their interval began
+                        if answer is None:
+                            self.late += 1
+                        else:
+                            due = answer
                 self._publish_sample()
+                if timed:
+                    stamps[slot] = self._waiting_ns
+                    published += 1
                 if self.finished:
                     break
                 waiting = self._waiting_ns

@@ -30,7 +30,9 @@ from typing import Any, Sequence
 from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.graph import (default_parameters, load_graph, scenario_parameters, use_hardware,
+from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
+                            scenario_parameters, use_hardware, use_timed_commands,
                             write_params_file)
 
 
@@ -188,7 +190,11 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         params.setdefault(node, {}).update(values)
     if args.device != 'sim':
         port = str(args.out / 'device') if args.device == 'emulator' else args.port
-        use_hardware(params, scenario, port, auto_enable=args.device == 'emulator' or args.enable)
+        use_hardware(params, scenario, port, auto_enable=args.device == 'emulator' or args.enable,
+                     command_delay=HARDWARE_COMMAND_DELAY if args.command_delay is None
+                     else args.command_delay)
+    elif args.command_delay:
+        use_timed_commands(params, 'sim_device', args.command_delay, scenario.max_effort)
     # Observers must be connected before the first sample: the collector (+ recorder).
     observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers
@@ -383,6 +389,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--method', default='edcc', choices=METHODS)
     ap.add_argument('--variant', default='dissipative', choices=VARIANTS)
     ap.add_argument('--mode', default='lockstep', choices=('lockstep', 'realtime'))
+    ap.add_argument('--command-delay', type=int, default=None, metavar='D',
+                    help='timed commands: the answer to sample k acts over exactly '
+                    '[k+D, k+D+1], zero if late, and the passivation predicts across D '
+                    f'(default {HARDWARE_COMMAND_DELAY} on a device, 0 for sim_device: the '
+                    'newest command by the deadline)')
     ap.add_argument('--duration', type=float, default=None,
                     help='run length [s] (default: the scenario\'s)')
     ap.add_argument('--out', type=Path, required=True, help='output directory')
@@ -421,6 +432,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.mode = 'realtime'
     if args.device != 'sim' and args.composed:
         raise SystemExit('error: --composed runs the simulated device only')
+    if args.command_delay is not None and not 0 <= args.command_delay <= TIMED_WINDOW:
+        raise SystemExit(f'error: --command-delay must be 0..{TIMED_WINDOW} samples')
+    if args.command_delay and args.mode != 'realtime':
+        raise SystemExit('error: --command-delay is for --mode realtime (lockstep answers '
+                         'every sample)')
     doc = run(args)
     from edcc_ros.tools.reproduce_paper import table
     print(table(doc['scenarios']))
