@@ -33,3 +33,15 @@ def test_stall_model_rejects_bad_settings():
         simulate_stalls(sc, delay=0)
     with pytest.raises(ValueError, match='stall_length'):
         simulate_stalls(sc, stall_length=(4, 2))
+
+
+def test_stall_study_writes_its_json_and_figure(tmp_path):
+    import json
+
+    from edcc_ros.tools.stall_study import main
+    assert main(['--out', str(tmp_path), '--seeds', '1', '--steps', '600']) == 0
+    doc = json.loads((tmp_path / 'stalls.json').read_text())
+    assert doc['prediction_bound_J'] == pytest.approx(18 * doc['one_count_J'])
+    assert len(doc['cases']) == 24 and (tmp_path / 'stalls.png').stat().st_size > 10_000
+    assert len({(c['stall_probability'], tuple(c['stall_length']), c['method'], c['setup'])
+                for c in doc['cases']}) == 24

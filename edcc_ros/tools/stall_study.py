@@ -6,10 +6,10 @@ Runs :func:`edcc_ros.core.stalls.simulate_stalls` for EDCC and TDPA under severa
 patterns, for three passivation set-ups: timed commands only (``command_delay`` and
 ``unanswered: zero``), plus the actuator limit (``max_effort``), plus the acceleration
 prediction (what ``edcc_ros.graph.use_hardware`` configures). Writes ``DIR/stalls.json``
-and prints a table: per case the worst wall-exit energy over the seeds, and in how many
-runs an exit fell below one encoder count of travel under the full effort limit, and below
-the end-to-end test's bound, what the encoder lets one prediction know
-(``max_effort · resolution · (D + 1)(D + 4)``; docs/device-driver.md).
+and ``DIR/stalls.png`` (worst exit per case) and prints a table: per case the worst wall-exit
+energy over the seeds, and in how many runs an exit fell below one encoder count of travel
+under the full effort limit, and below the end-to-end test's bound, what the encoder lets one
+prediction know (``max_effort · resolution · (D + 1)(D + 4)``; docs/device-driver.md).
 """
 
 from __future__ import annotations
@@ -31,6 +31,41 @@ SETUPS = (('timed commands only', False, 'velocity'),
           ('+ effort limit + acceleration', True, 'acceleration'))
 #: (stall probability per sample, (shortest, longest) stall [samples])
 STALLS = ((0.0, (1, 1)), (0.03, (1, 6)), (0.03, (3, 10)), (0.1, (1, 6)))
+
+
+def plot(cases: Sequence[dict[str, Any]], count: float, bound: float, path: Path) -> Path:
+    """Worst exit energy per stall pattern and set-up, one panel per method (symlog)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    patterns = [(p, tuple(length)) for p, length in STALLS]
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2), sharey=True)
+    width = 0.8 / len(SETUPS)
+    for ax, method in zip(axes, ('edcc', 'tdpa')):
+        for i, (label, _, _) in enumerate(SETUPS):
+            worst = [next(c['worst_exit_energy_J'] for c in cases
+                          if c['method'] == method and c['setup'] == label
+                          and (c['stall_probability'], tuple(c['stall_length'])) == pat) * 1e3
+                     for pat in patterns]
+            ax.bar([j + (i - 1) * width for j in range(len(patterns))], worst, width,
+                   label=label)
+        for level, style, name in ((count, ':', 'one count'), (bound, '--', 'bound')):
+            ax.axhline(-level * 1e3, color='k', ls=style, lw=0.8,
+                       label=f'-{level * 1e3:.2g} mJ: {name}')
+        ax.set_xticks(range(len(patterns)))
+        ax.set_xticklabels([f'{p:g}, {lo}-{hi}' if p else 'none' for p, (lo, hi) in patterns])
+        ax.set_xlabel('stalls: share of samples starting one, length [samples]')
+        ax.set_yscale('symlog', linthresh=0.01)
+        ax.set_title(method.upper())
+        ax.grid(True, axis='y', lw=0.3)
+    axes[0].set_ylabel('worst wall-exit energy [mJ]')
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='lower center', ncol=len(labels), fontsize=8)
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -76,6 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc = {'scenario': sc.name, 'delay': args.delay, 'steps': args.steps,
            'one_count_J': count, 'prediction_bound_J': bound, 'cases': cases}
     (args.out / 'stalls.json').write_text(json.dumps(doc, indent=2) + '\n')
+    plot(cases, count, bound, args.out / 'stalls.png')
     print(f'| stalls (p, length) | method | set-up | worst exit [mJ] | runs below '
           f'-{count * 1e3:.2f} mJ | below -{bound * 1e3:.2f} mJ |')
     print('|---|---|---|---|---|---|')
@@ -84,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f'| {c["method"]} | {c["setup"]} | {format_value(c["worst_exit_energy_J"] * 1e3)}'
               f' | {c["runs_below_one_count"]}/{c["runs"]} '
               f'| {c["runs_below_prediction_bound"]}/{c["runs"]} |')
-    print(f'wrote {args.out / "stalls.json"}')
+    print(f'wrote {args.out / "stalls.json"} and {args.out / "stalls.png"}')
     return 0
 
 
