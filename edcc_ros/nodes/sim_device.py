@@ -317,8 +317,11 @@ class SimDevice(GraphNode):
                         due_ns = stamps[slot]
                         with self._lock:
                             answer = answers.pop(due_ns, None)
-                            while answers and min(answers) < due_ns:
-                                del answers[min(answers)]   # came after their interval began
+                            while answers:       # drop those that came too late
+                                oldest = min(answers)
+                                if oldest >= due_ns:
+                                    break
+                                del answers[oldest]
                         if answer is None:
                             self.late += 1
                         else:

@@ -13,6 +13,8 @@ Usage::
     device_emulator [--scenario pendulum] [--link /tmp/edcc_device] [--log commands.csv]
 
 It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM.
+With ``EDCC_ROS_RT_PRIORITY=N`` it runs under SCHED_FIFO N, as a device keeps its own clock
+(``run_experiment`` asks for 30, above the loop's 20).
 The port is a symlink (``--link``) to the current pty, so it can "come back" under the same
 name after :meth:`DeviceEmulator.close_port` (tests unplug the device that way).
 """
