@@ -95,10 +95,19 @@ def use_timed_commands(params: dict[str, dict[str, Any]], device: str, command_d
 def use_hardware(params: dict[str, dict[str, Any]], scenario: Scenario, port: str,
                  auto_enable: bool, command_delay: int = HARDWARE_COMMAND_DELAY) -> None:
     """Point ``params`` (from :func:`scenario_parameters`) at ``device_driver`` on ``port``,
-    with timed commands (:func:`use_timed_commands`)."""
+    with timed commands (:func:`use_timed_commands`), and ``f_d`` capped at the actuator's
+    limit: a passivation force the actuator cannot apply only saturates it.
+
+    config/hardware.yaml holds what this gives the Section IV pendulum, for ``ros2 run`` and
+    ``ros2 launch ... device:=driver`` (test/test_hardware_config.py compares the two).
+    """
     driver = driver_parameters(scenario, port, auto_enable)
     params.setdefault('device_driver', {}).update(driver)
     use_timed_commands(params, 'device_driver', command_delay, driver['max_effort'])
+    pas = params['passivation']
+    cap = float(pas.get('max_force', 0.0))
+    limit = float(driver['max_effort'])
+    pas['max_force'] = min(cap, limit) if cap > 0.0 else limit
 
 
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:
