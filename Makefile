@@ -6,12 +6,17 @@ OUT ?= out
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: setup test demo typecheck clean
+.PHONY: setup ros2cli test demo typecheck clean
 
 setup:
 	@bash scripts/setup_env
 
-test: setup
+# The real ROS 2 command line for test/test_ros2cli.py: $EDCC_ROS2CLI, else ../shared/ros2cli
+# beside this repository, or a ROS install's ros2 (scripts/install_ros2cli says which).
+ros2cli: setup
+	@bash scripts/install_ros2cli $(VENV)
+
+test: setup ros2cli
 	$(PY) -m mypy
 	$(PY) -m pytest -q test
 

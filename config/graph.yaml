@@ -18,7 +18,9 @@ nodes:
     node: edcc_ros.nodes.passivation:PassivationNode
     role: passivation
   # Replaces sim_device when the device is real hardware or the emulator
-  # (run_experiment --device emulator|serial, launch argument device:=driver).
+  # (run_experiment --device emulator|serial, `ros2 launch edcc_ros edcc.launch.py
+  # device:=driver port:=...`); both then run the loop's three nodes in one process
+  # (`compose virtual_environment passivation device_driver`) with config/hardware.yaml.
   - name: device_driver
     executable: device_driver
     node: edcc_ros.nodes.device_driver:DeviceDriver

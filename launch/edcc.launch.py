@@ -1,8 +1,9 @@
 """Launch the edcc_ros graph on a ROS install: ``ros2 launch edcc_ros edcc.launch.py``.
 
-Reads the same config/graph.yaml as scripts/run_experiment, so both start the same nodes.
-Arguments: ``scenario`` (a core scenario name; empty keeps config/edcc_ros.yaml), ``method``,
-``variant``, ``mode`` (lockstep | realtime), ``duration`` [s], ``params_file``.
+``device:=sim`` (default) starts the simulated graph of config/graph.yaml; ``device:=driver
+port:=/dev/ttyACM0`` the loop of a real device in one process, with config/hardware.yaml.
+``ros2 launch edcc_ros edcc.launch.py --show-args`` describes every argument; what they start
+is decided in edcc_ros.launching (the same graph and parameters as scripts/run_experiment).
 """
 
 from launch import LaunchDescription
@@ -10,32 +11,22 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.graph import config_dir, load_graph, scenario_parameters
+from edcc_ros.launching import launch_arguments, launch_plan
 
 
 def _nodes(context, *args, **kwargs):
-    arg = {k: LaunchConfiguration(k).perform(context)
-           for k in ('scenario', 'method', 'variant', 'mode', 'duration', 'params_file')}
-    overrides = {}
-    if arg['scenario']:
-        overrides = scenario_parameters(get_scenario(arg['scenario']), arg['method'],
-                                        arg['variant'], arg['mode'],
-                                        float(arg['duration']) if arg['duration'] else None)
-    return [Node(package='edcc_ros', executable=spec.executable, name=spec.name,
-                 output='screen', emulate_tty=True,
-                 parameters=[arg['params_file'], overrides.get(spec.name, {})])
-            for spec in load_graph()]
+    values = {a.name: LaunchConfiguration(a.name).perform(context)
+              for a in launch_arguments()}
+    return [Node(package='edcc_ros', executable=p.executable, name=p.name,
+                 arguments=p.arguments, parameters=p.parameters, additional_env=p.env,
+                 output='screen', emulate_tty=True)
+            for p in launch_plan(values)]
 
 
 def generate_launch_description():
-    return LaunchDescription([
-        DeclareLaunchArgument('scenario', default_value='wall_18k'),
-        DeclareLaunchArgument('method', default_value='edcc'),
-        DeclareLaunchArgument('variant', default_value='dissipative'),
-        DeclareLaunchArgument('mode', default_value='realtime'),
-        DeclareLaunchArgument('duration', default_value='0'),
-        DeclareLaunchArgument('params_file',
-                              default_value=str(config_dir() / 'edcc_ros.yaml')),
-        OpaqueFunction(function=_nodes),
-    ])
+    declared = []
+    for a in launch_arguments():
+        options = {'choices': list(a.choices)} if a.choices else {}
+        declared.append(DeclareLaunchArgument(a.name, default_value=a.default,
+                                              description=a.description, **options))
+    return LaunchDescription([*declared, OpaqueFunction(function=_nodes)])

@@ -1,0 +1,150 @@
+"""What ``ros2 launch edcc_ros edcc.launch.py`` starts, from its arguments, without ``launch``.
+
+launch/edcc.launch.py declares :data:`ARGUMENTS` and turns :func:`launch_plan` into
+``launch_ros`` Node actions; everything it decides is here, so it is tested without a ROS
+install (test/test_launch_file.py) and with the real ``ros2 launch`` (test/test_ros2cli.py).
+
+- ``device:=sim``: the simulated graph of config/graph.yaml, one process per node, with the
+  parameters of ``scenario`` over ``params_file``.
+- ``device:=driver``: the loop of a real device (or the emulator), ``virtual_environment``,
+  ``passivation`` and ``device_driver``, in ONE process (the ``compose`` executable) under
+  SCHED_FIFO, with ``params_file`` then ``hardware_file`` (config/hardware.yaml: the Section IV
+  wall, f_d capped at the actuator limit, disabled until ``~/enable``), as the README's
+  ``ros2 run`` recipe. Every hop of the 1 kHz loop between processes costs wake-ups the
+  device's deadline cannot spare (docs/performance.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+import tempfile
+from typing import Any
+
+from edcc_ros.core.passivation import METHODS, VARIANTS
+from edcc_ros.core.scenarios import SCENARIOS, get_scenario
+from edcc_ros.graph import config_dir, load_graph, scenario_parameters, write_params_file
+
+DEVICES = ('sim', 'driver')
+MODES = ('lockstep', 'realtime')
+#: The scenario of ``device:=sim`` when ``scenario`` is empty.
+DEFAULT_SCENARIO = 'wall_18k'
+
+
+@dataclass(frozen=True)
+class LaunchArgument:
+    name: str
+    default: str
+    description: str
+    choices: tuple[str, ...] = ()
+
+
+def launch_arguments() -> list[LaunchArgument]:
+    """Every argument of edcc.launch.py, with its default and description."""
+    config = config_dir()
+    return [
+        LaunchArgument('device', 'sim', 'sim: the simulated device (sim_device), one process '
+                       'per node; driver: a real device (or scripts/device_emulator) on port, '
+                       'the loop in one process (compose) with hardware_file over params_file',
+                       DEVICES),
+        LaunchArgument('scenario', '', 'device:=sim only: the core scenario whose parameters '
+                       f'override params_file ({", ".join(SCENARIOS)}); empty: '
+                       f'{DEFAULT_SCENARIO}; none: params_file as it is. With device:=driver '
+                       'the environment is the one of hardware_file'),
+        LaunchArgument('method', 'edcc', 'passivation method', METHODS),
+        LaunchArgument('variant', 'dissipative', 'EDCC variant', VARIANTS),
+        LaunchArgument('mode', 'realtime', 'timing mode; lockstep only with device:=sim (a '
+                       'device keeps its own time)', MODES),
+        LaunchArgument('duration', '0', 'the device stops after this long [s]; 0 runs until '
+                       'Ctrl-C'),
+        LaunchArgument('params_file', str(config / 'edcc_ros.yaml'),
+                       'parameters of every node (ROS parameters file)'),
+        LaunchArgument('hardware_file', str(config / 'hardware.yaml'),
+                       'device:=driver: the device overrides loaded after params_file'),
+        LaunchArgument('port', '', 'device:=driver: serial port of the device (the emulator '
+                       "prints its own); empty: the files' (/dev/ttyACM0)"),
+        LaunchArgument('baudrate', '', "device:=driver: line rate [baud]; empty: the files'; "
+                       'ignored by USB CDC-ACM and ptys'),
+        LaunchArgument('enable', 'false', 'device:=driver: enable the torque at the first '
+                       'connection; false starts disabled until ~/enable (std_srvs/SetBool)',
+                       ('true', 'false')),
+        LaunchArgument('rt_priority', '20', 'device:=driver: SCHED_FIFO priority of the loop '
+                       'process (EDCC_ROS_RT_PRIORITY); 0 off; refused without the privilege, '
+                       'then normal priority'),
+    ]
+
+
+@dataclass(frozen=True)
+class LaunchProcess:
+    """One process for launch_ros ``Node``: ``parameters`` are files (str) or dicts."""
+
+    executable: str
+    name: str | None
+    arguments: list[str] = field(default_factory=list)
+    parameters: list[Any] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)
+
+
+def _number(name: str, text: str, kind: type) -> Any:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise ValueError(f'launch argument {name}:={text!r} is not a {kind.__name__}') from None
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f'launch argument {name}:={text!r} must be >= 0')
+    return value
+
+
+def launch_plan(args: dict[str, str], overrides_dir: Path | None = None) -> list[LaunchProcess]:
+    """The processes for the launch arguments ``args`` (every name of :func:`launch_arguments`).
+
+    :param overrides_dir: where ``device:=driver`` writes its per-node overrides file (one
+        process holds three nodes, so a dict, which launch_ros gives every node of the
+        process, will not do); default a new temporary directory.
+    :raises ValueError: an argument that does not fit, with its name.
+    """
+    for a in launch_arguments():
+        if a.choices and args[a.name] not in a.choices:
+            raise ValueError(f'launch argument {a.name}:={args[a.name]!r}: one of '
+                             f'{", ".join(a.choices)}')
+    duration = _number('duration', args['duration'], float)
+    if args['device'] == 'sim':
+        return _sim_plan(args, duration)
+    return _driver_plan(args, duration, overrides_dir)
+
+
+def _sim_plan(args: dict[str, str], duration: float) -> list[LaunchProcess]:
+    name = args['scenario'] or DEFAULT_SCENARIO
+    overrides: dict[str, dict[str, Any]] = {}
+    if name != 'none':
+        overrides = scenario_parameters(get_scenario(name), args['method'], args['variant'],
+                                        args['mode'], duration)
+    return [LaunchProcess(spec.executable, spec.name,
+                          parameters=[args['params_file'], overrides.get(spec.name, {})])
+            for spec in load_graph()]
+
+
+def _driver_plan(args: dict[str, str], duration: float,
+                 overrides_dir: Path | None) -> list[LaunchProcess]:
+    if args['scenario']:
+        raise ValueError(f"launch argument scenario:={args['scenario']!r} is for device:=sim; "
+                         "a device's environment and guards are in hardware_file")
+    if args['mode'] != 'realtime':
+        raise ValueError(f"launch argument mode:={args['mode']!r}: device:=driver runs in "
+                         'realtime only (the device keeps its own time)')
+    driver: dict[str, Any] = {'duration': duration, 'auto_enable': args['enable'] == 'true'}
+    if args['port']:
+        driver['port'] = args['port']
+    if args['baudrate']:
+        driver['baudrate'] = _number('baudrate', args['baudrate'], int)
+    priority = _number('rt_priority', args['rt_priority'], int)
+    overrides = {'passivation': {'method': args['method'], 'variant': args['variant']},
+                 'device_driver': driver}
+    folder = overrides_dir or Path(tempfile.mkdtemp(prefix='edcc_launch_'))
+    path = write_params_file(folder / 'launch_overrides.yaml', overrides)
+    loop = [s.name for s in load_graph(hardware=True)]
+    # No node name: launch_ros would remap every node of the process to it.
+    return [LaunchProcess('compose', None, arguments=loop,
+                          parameters=[args['params_file'], args['hardware_file'], str(path)],
+                          env={'EDCC_ROS_RT_PRIORITY': str(priority)})]
