@@ -80,3 +80,21 @@ def start_node(module: str, log: Path, *params: str) -> subprocess.Popen:
         args += ['-p', p]
     return subprocess.Popen(args, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,
                             env=dict(os.environ))
+
+
+def colcon_build(workspace: Path) -> Path:
+    """``colcon build`` this package into ``workspace`` as a ROS install would; its prefix."""
+    colcon = Path(sys.executable).parent / 'colcon'
+    build = subprocess.run(
+        [str(colcon), '--log-base', str(workspace / 'log'), 'build', '--paths', str(ROOT),
+         '--build-base', str(workspace / 'build'), '--install-base',
+         str(workspace / 'install')],
+        capture_output=True, text=True, cwd=workspace, timeout=300)
+    assert build.returncode == 0, build.stdout + build.stderr
+    return workspace / 'install' / 'edcc_ros'
+
+
+def install_site(prefix: Path) -> Path:
+    """The site-packages of an installed prefix (what ``install/setup.bash`` puts first)."""
+    return prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / \
+        'site-packages'

@@ -2,21 +2,14 @@
 
 import json
 import os
-from pathlib import Path
 import subprocess
 import sys
 
-ROOT = Path(__file__).resolve().parents[1]
+from graph_helpers import colcon_build, install_site
 
 
 def test_colcon_build_installs_runnable_executables(tmp_path):
-    colcon = Path(sys.executable).parent / 'colcon'
-    build = subprocess.run(
-        [str(colcon), '--log-base', str(tmp_path / 'log'), 'build', '--paths', str(ROOT),
-         '--build-base', str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install')],
-        capture_output=True, text=True, cwd=tmp_path, timeout=300)
-    assert build.returncode == 0, build.stdout + build.stderr
-    prefix = tmp_path / 'install' / 'edcc_ros'
+    prefix = colcon_build(tmp_path)
     lib = prefix / 'lib' / 'edcc_ros'
     for exe in ('sim_device', 'virtual_environment', 'passivation', 'run_experiment',
                 'reproduce_paper'):
@@ -26,8 +19,7 @@ def test_colcon_build_installs_runnable_executables(tmp_path):
     # What `ros2 run edcc_ros <name>` would execute, with what `source install/setup.bash`
     # would set, and from a directory outside the source tree.
     env = dict(os.environ)
-    site = prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / \
-        'site-packages'
+    site = install_site(prefix)
     env['PYTHONPATH'] = str(site)
     env['AMENT_PREFIX_PATH'] = str(prefix)
     bad = subprocess.run([str(lib / 'passivation'), '--ros-args', '-p', 'method:=pid'],

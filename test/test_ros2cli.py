@@ -33,7 +33,7 @@ from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.graph import default_parameters, load_graph, scenario_parameters, write_params_file
 from edcc_ros.nodes.common import OBSERVER_QOS
-from graph_helpers import ROOT, RosClient
+from graph_helpers import colcon_build, install_site, ROOT, RosClient
 
 METHOD = STATE_FIELDS.index('method')
 HARDWARE = default_parameters(ROOT / 'config' / 'hardware.yaml')
@@ -130,22 +130,15 @@ def cli(tmp_path_factory: pytest.TempPathFactory) -> Cli:
             pytest.fail(f'CI must run the real-CLI tier: {what}')
         pytest.skip(what)
     ws = tmp_path_factory.mktemp('ros2cli_ws')
-    colcon = Path(sys.executable).parent / 'colcon'
     start = time.monotonic()
-    build = subprocess.run(
-        [str(colcon), '--log-base', str(ws / 'log'), 'build', '--paths', str(ROOT),
-         '--build-base', str(ws / 'build'), '--install-base', str(ws / 'install')],
-        capture_output=True, text=True, cwd=ws, timeout=300)
-    assert build.returncode == 0, build.stdout + build.stderr
-    prefix = ws / 'install' / 'edcc_ros'
+    prefix = colcon_build(ws)
     env = dict(os.environ)
     # A ROS install's setup.bash set its own AMENT_PREFIX_PATH; the venv is the prefix of
     # the ros2cli installed into it.
     under = env.get('AMENT_PREFIX_PATH') or sys.prefix
     env['AMENT_PREFIX_PATH'] = os.pathsep.join([str(prefix), under])
-    site = prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / \
-        'site-packages'
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(site), env.get('PYTHONPATH')]))
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(install_site(prefix)),
+                                                      env.get('PYTHONPATH')]))
     env['PATH'] = os.pathsep.join([str(ros2.parent), env['PATH']])
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
                RCUTILS_COLORIZED_OUTPUT='0')
@@ -183,6 +176,19 @@ def test_ros2_pkg_executables_lists_every_executable(cli):
     assert listed == executables() and {'compose', 'device_driver'} <= listed
     prefix = cli.run('pkg', 'prefix', 'edcc_ros').stdout.strip()
     assert Path(prefix) == cli.workspace / 'install' / 'edcc_ros'
+
+
+def test_ros2_launch_show_args_describes_every_argument_and_a_bad_one_stops_it(cli):
+    from edcc_ros.launching import launch_arguments
+    res = cli.run('launch', 'edcc_ros', 'edcc.launch.py', '--show-args')
+    assert res.returncode == 0, res
+    assert 'no description given' not in res.stdout, res.stdout
+    assert re.findall(r"^    '(\w+)':$", res.stdout, re.M) == [a.name for a in
+                                                                launch_arguments()]
+    bad = cli.run('launch', 'edcc_ros', 'edcc.launch.py', 'device:=driver', 'mode:=lockstep')
+    assert bad.returncode != 0 and 'Traceback' not in bad.stdout + bad.stderr, bad
+    assert "launch argument mode:='lockstep': device:=driver runs in realtime only" in \
+        bad.stdout + bad.stderr, bad
 
 
 def test_ros2_run_starts_each_node_and_ctrl_c_ends_it_cleanly(cli, procs, client, tmp_path):
