@@ -107,9 +107,10 @@ class Procs:
 
     def kill_all(self) -> None:
         for proc in self.procs.values():
-            if group_alive(proc.pid):
+            # Only while its leader is unreaped: then the group id cannot be anyone else's.
+            if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+                proc.wait()
 
 
 def group_alive(pgid: int) -> bool:
