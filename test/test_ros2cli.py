@@ -4,7 +4,7 @@
 `ros2 param` and `ros2 topic` (the ROS 2 Jazzy ros2cli, launch and launch_ros) drive it. The
 `ros2` is a ROS install's (on PATH from /opt/ros) where there is one, else the one
 scripts/install_ros2cli put in this venv from ../shared/ros2cli (`make test` does). Without
-either the tests skip with the reason, and under CI (CI=true, which .ci/run sets) they fail.
+either the tests skip with the reason, and under CI (CI=true or 1; .ci/run sets it) they fail.
 
 Every wait is a deadline on an observable (a message, a line of output, an exit), never a
 sleep. Ctrl-C is SIGINT to the whole process group, as a terminal sends it.
@@ -127,7 +127,7 @@ def cli(tmp_path_factory: pytest.TempPathFactory) -> Cli:
     workspace gives (what ../shared/ros2cli/env.sh or install/setup.bash set)."""
     ros2, what = find_ros2()
     if ros2 is None:
-        if os.environ.get('CI') == 'true':
+        if os.environ.get('CI', '').lower() in ('true', '1'):
             pytest.fail(f'CI must run the real-CLI tier: {what}')
         pytest.skip(what)
     ws = tmp_path_factory.mktemp('ros2cli_ws')
