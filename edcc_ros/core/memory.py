@@ -127,6 +127,34 @@ class ErrorEnergyMemory:
             return en_lo + (error - e_lo) * (en_hi - en_lo) / (e_hi - e_lo)
         return _interpolate(down_keys, self._down_energy, neg)
 
+    def slope(self, error: float) -> float:
+        """dE_mem/de of the segment that eq. 5 interpolates in at ``error`` [N or N·m].
+
+        0 where ``error`` is not a revisit or no segment exists (a single stored point).
+        """
+        up_keys, up_energy = self._up_keys, self._up_energy
+        down_keys, down_energy = self._down_keys, self._down_energy
+        if error >= up_keys[0]:
+            if error > up_keys[-1]:
+                return 0.0
+            i = bisect_left(up_keys, error)
+            if i == 0:
+                if len(up_keys) > 1:
+                    i = 1
+                elif down_keys:
+                    return (up_energy[0] - down_energy[0]) / (up_keys[0] + down_keys[0])
+                else:
+                    return 0.0
+            return (up_energy[i] - up_energy[i - 1]) / (up_keys[i] - up_keys[i - 1])
+        neg = -error
+        if not down_keys or neg > down_keys[-1]:
+            return 0.0
+        if neg <= down_keys[0]:
+            return (up_energy[0] - down_energy[0]) / (up_keys[0] + down_keys[0])
+        i = bisect_left(down_keys, neg)
+        # Keys stored negated: dE/de = -(dE/d(-e)).
+        return -(down_energy[i] - down_energy[i - 1]) / (down_keys[i] - down_keys[i - 1])
+
     def points(self) -> tuple[list[float], list[float]]:
         """All stored (error, energy) pairs in ascending error order, for plots and tests."""
         keys = [-k for k in reversed(self._down_keys)] + list(self._up_keys)

@@ -62,6 +62,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from typing import Iterable
 
 from edcc_ros.core.memory import ErrorEnergyMemory
 from edcc_ros.core.observer import EnergyObserver
@@ -73,6 +74,8 @@ VARIANTS = ('dissipative', 'strict', 'passive')
 UNANSWERED = ('hold', 'zero')
 #: How the motion over the prediction horizon is extrapolated.
 PREDICTIONS = ('velocity', 'acceleration')
+#: The device-aware rules (docs/device-aware.md), all on by default when encoder_resolution > 0.
+DEVICE_RULES = ('energy_band', 'velocity_floor', 'force_bound', 'encoder_velocity')
 
 
 @dataclass(frozen=True)
@@ -112,14 +115,36 @@ class Passivator:
                  'velocity_guard_count', 'force_guard_count', 'switch_limit_count',
                  'passivation_count', 'steps', '_switch_pending', '_mode', 'command_delay',
                  '_in_flight', '_slot', 'unanswered', '_answered', 'max_effort',
-                 'prediction', '_x1', '_x2', '_seen', 'acceleration', '_accelerating')
+                 'prediction', '_x1', '_x2', '_seen', 'acceleration', '_accelerating',
+                 'encoder_resolution', 'velocity_cutoff_hz', 'device_rules', '_aware',
+                 '_dx_quantum', '_band', '_floor', '_bound', '_encoder_velocity',
+                 'band_count', 'bound_count', '_y', '_y_prev')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
                  memory_capacity: int = 1_000_000, command_delay: int = 0,
                  unanswered: str = 'hold', max_effort: float = math.inf,
-                 prediction: str = 'velocity') -> None:
+                 prediction: str = 'velocity', encoder_resolution: float = 0.0,
+                 velocity_cutoff_hz: float = 0.0,
+                 device_rules: Iterable[str] = DEVICE_RULES) -> None:
         self.dt = positive('time step dt', dt)
+        self.encoder_resolution = non_negative('encoder_resolution', encoder_resolution)
+        self.velocity_cutoff_hz = non_negative('velocity_cutoff_hz', velocity_cutoff_hz)
+        self.device_rules = tuple(choice('device rule', r, DEVICE_RULES) for r in device_rules)
+        q = self.encoder_resolution
+        self._aware = q > 0.0
+        self._band = 'energy_band' in self.device_rules
+        self._floor = 'velocity_floor' in self.device_rules
+        self._bound = 'force_bound' in self.device_rules
+        # Told the driver's filter, the controller differentiates the positions itself: the
+        # filter's lag (1 / (2 pi f_c)) would put f_d out of phase with the motion.
+        self._encoder_velocity = ('encoder_velocity' in self.device_rules
+                                  and self.velocity_cutoff_hz > 0.0)
+        # The displacement quantum of the velocity estimate over one sample: q for the
+        # backward difference, alpha q after the driver's first-order low-pass.
+        alpha = (1.0 if self.velocity_cutoff_hz == 0.0 or self._encoder_velocity
+                 else -math.expm1(-2.0 * math.pi * self.velocity_cutoff_hz * dt))
+        self._dx_quantum = alpha * q
         self.prediction = choice('prediction', prediction, PREDICTIONS)
         self._accelerating = self.prediction == 'acceleration'
         self.max_effort = positive_or_inf('max_effort', max_effort)
@@ -152,6 +177,9 @@ class Passivator:
         self.force_guard_count = 0
         self.switch_limit_count = 0
         self.passivation_count = 0
+        self.band_count = 0
+        self.bound_count = 0
+        self._y = self._y_prev = math.nan
         self.steps = 0
         self._switch_pending = False
         for i in range(self.command_delay):
@@ -206,6 +234,8 @@ class Passivator:
         :returns: E[k] [J].
         """
         self.energy = self.observer.update(position, applied_force_prev)
+        if self._encoder_velocity:
+            self._y_prev, self._y = self._y, position
         if self._accelerating:
             if self._seen >= 2:
                 self.acceleration = (position - 2.0 * self._x1 + self._x2) / (self.dt * self.dt)
@@ -233,6 +263,9 @@ class Passivator:
             raise ValueError(f'passivation input must be finite: velocity={velocity!r}, '
                              f'surface={surface!r}, fc={fc!r}')
         dt = self.dt
+        if self._encoder_velocity:
+            velocity = (0.0 if self._y_prev != self._y_prev
+                        else (self._y - self._y_prev) / dt)
         limit = self.max_effort
         if fc > limit:
             fc = limit
@@ -279,7 +312,11 @@ class Passivator:
             else:
                 violated = False
         fd = 0.0
-        if violated:
+        if violated and self._aware:
+            slope = (memory.slope(e_pred) if mode != _TDPA and memory.last_revisit
+                     and ref != 0.0 else 0.0)
+            fd = self._device_aware_force(ref - e_pred_energy, power_dt, slope, fc)
+        elif violated:
             guards = self.guards
             if abs(power_dt) < guards.velocity_threshold * dt:
                 self.velocity_guard_count += 1
@@ -317,6 +354,42 @@ class Passivator:
             self._answered = True
         return f
 
+
+    def _device_aware_force(self, deficit: float, power_dt: float, slope: float,
+                            fc: float) -> float:
+        """Eq. 10 with the device rules (docs/device-aware.md); ``deficit = E_ref - E_pred``.
+
+        :param slope: dE_mem/de of the reference at e_pred (0 for TDPA or no revisit).
+        """
+        # (a) What the encoder alone can make the comparison differ by: q |f_c - f_mem|.
+        band = self.encoder_resolution * abs(fc + slope)
+        if self._band and abs(deficit) <= band:
+            self.band_count += 1
+            return 0.0
+        # (b) Below one velocity quantum the sign of the coming displacement is unknown.
+        floor = self.guards.velocity_threshold * self.dt
+        if self._floor and self._dx_quantum > floor:
+            floor = self._dx_quantum
+        if abs(power_dt) < floor * _ULPS:
+            self.velocity_guard_count += 1
+            return 0.0
+        fd = deficit / power_dt
+        # (c) A correction whose own error (|f_d| times the displacement quantum) would exceed
+        # the band: at most |f_c - f_mem| / alpha.
+        if self._bound:
+            bound = band / self._dx_quantum
+            if fd > bound or fd < -bound:
+                self.bound_count += 1
+                fd = bound if fd > 0.0 else -bound
+        cap = self.guards.max_force
+        if fd > cap or fd < -cap:
+            self.force_guard_count += 1
+            fd = cap if fd > 0.0 else -cap
+        return fd
+
+
+#: A count difference computed in floating point may fall a few ulps short of q.
+_ULPS = 1.0 - 1e-9
 
 _NONE, _TDPA, _EDCC, _EDCC_STRICT, _EDCC_PASSIVE = range(5)
 

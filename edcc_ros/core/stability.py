@@ -93,18 +93,26 @@ import numpy as np
 
 from edcc_ros.core.environments import make_environment
 from edcc_ros.core.metrics import first_contact_span, symmetry
-from edcc_ros.core.passivation import Guards, Passivator
+from edcc_ros.core.passivation import DEVICE_RULES, Guards, Passivator
 from edcc_ros.core.plants import encoder_resolution, LinearPlant, SimulatedDevice
 from edcc_ros.core.validation import finite, non_negative, positive, positive_or_inf
 
-#: Method labels of the sweep -> (Passivator method, variant).
+#: Method labels of the sweep -> (Passivator method, variant). The ``_blind`` methods are
+#: the device-blind controller (the paper's, told only the memory resolution); the others
+#: are told what :attr:`Protocol.knowledge` lists about the device (docs/device-aware.md).
 METHOD_VARIANTS: dict[str, tuple[str, str]] = {
     'none': ('none', 'dissipative'),
     'tdpa': ('tdpa', 'dissipative'),
     'edcc': ('edcc', 'dissipative'),
     'edcc_strict': ('edcc', 'strict'),
     'edcc_passive': ('edcc', 'passive'),
+    'tdpa_blind': ('tdpa', 'dissipative'),
+    'edcc_blind': ('edcc', 'dissipative'),
 }
+
+#: What a device-aware controller can be told: the transport delay and the saturation (the
+#: prediction spans them) and the device rules of :data:`DEVICE_RULES`.
+KNOWLEDGE = ('delay', 'saturation') + DEVICE_RULES
 
 #: Names of the switchable device effects, in :class:`Effects` order.
 EFFECTS = ('quantization', 'saturation', 'velocity_filter', 'delay', 'device_damping')
@@ -166,6 +174,9 @@ class Protocol:
     amplitude_floor: float = 1e-6      # [m]
     divergence_limit: float = 0.05     # |q - surface| beyond this is divergence [m]
     effects: Effects = field(default_factory=Effects)
+    knowledge: tuple[str, ...] = KNOWLEDGE  # what the device-aware methods are told
+    slide_amplitude: float = 0.0       # hand set-point sliding back and forth [m]; 0: fixed
+    slide_frequency: float = 1.0       # [Hz]
 
     def __post_init__(self) -> None:
         for name in ('dt', 'device_mass', 'lever_length', 'max_force', 'duration',
@@ -177,6 +188,12 @@ class Protocol:
                      'energy_floor', 'amplitude_floor_counts', 'amplitude_floor'):
             non_negative(name, getattr(self, name))
         finite('hand_preload', self.hand_preload)
+        non_negative('slide_amplitude', self.slide_amplitude)
+        positive('slide_frequency', self.slide_frequency)
+        for item in self.knowledge:
+            if item not in KNOWLEDGE:
+                raise ValueError(f'unknown knowledge {item!r}; expected some of '
+                                 f'{", ".join(KNOWLEDGE)}')
         finite('human_force', self.human_force)
         if self.energy_grace_samples < 0:
             raise ValueError('energy_grace_samples must be >= 0, got '
@@ -238,6 +255,7 @@ class Protocol:
         """JSON-ready description, with the derived values a reader needs."""
         d = asdict(self)
         d['approach_velocities'] = list(self.approach_velocities)
+        d['knowledge'] = list(self.knowledge)
         d['derived'] = {'resolution_m': self.resolution, 'moving_mass_kg': self.mass,
                         'device_damping_n_s_per_m': self.damping,
                         'effects_label': self.effects.label(),
@@ -274,6 +292,7 @@ class CaseResult:
     rms_force_error_rel: float
     peak_passivation_force_n: float
     symmetry_index: float | None
+    chatter_m: float                # sliding only: late p-p of position minus its 20-sample mean
     counters: dict[str, int]
 
     def to_dict(self) -> dict[str, Any]:
@@ -282,6 +301,25 @@ class CaseResult:
             if isinstance(value, float) and not math.isfinite(value):
                 d[key] = None
         return d
+
+
+def make_passivator(protocol: Protocol, method: str) -> Passivator:
+    """The controller of ``method``: device-blind (``*_blind``: the paper's, told only the
+    memory resolution) or told what ``protocol.knowledge`` lists about the effects that are on.
+    """
+    p, fx = protocol, protocol.effects
+    base, variant = METHOD_VARIANTS[method]
+    guards = Guards(p.velocity_threshold, p.passivation_cap)
+    if method.endswith('_blind'):
+        return Passivator(p.dt, base, variant, guards, memory_resolution=p.resolution)
+    known = p.knowledge
+    return Passivator(
+        p.dt, base, variant, guards, memory_resolution=p.resolution,
+        command_delay=p.delay_samples if fx.delay and 'delay' in known else 0,
+        max_effort=p.max_force if fx.saturation and 'saturation' in known else math.inf,
+        encoder_resolution=p.resolution,
+        velocity_cutoff_hz=p.velocity_cutoff_hz if fx.velocity_filter else 0.0,
+        device_rules=[r for r in DEVICE_RULES if r in known])
 
 
 def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
@@ -314,16 +352,23 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
         q0, v0 = s, 0.0
     else:
         q0, v0 = s - p.approach_gap, approach_velocity
-    plant = LinearPlant(dt, mass, p.damping, f_h, k_h, b_h,
-                        (lambda t: (r, 0.0)) if fx.hand else None, q0, v0)
+    sliding = fx.hand and p.slide_amplitude > 0.0
+    if sliding:
+        w, amp = 2.0 * math.pi * p.slide_frequency, p.slide_amplitude
+
+        def setpoint(t: float) -> tuple[float, float]:
+            return r + amp * math.sin(w * t), amp * w * math.cos(w * t)
+    else:
+        def setpoint(t: float) -> tuple[float, float]:
+            return r, 0.0
+    plant = LinearPlant(dt, mass, p.damping, f_h, k_h, b_h, setpoint if fx.hand else None,
+                        q0, v0)
     resolution = p.resolution
     device = SimulatedDevice(plant, dt, resolution,
                              p.max_force if fx.saturation else math.inf,
                              p.velocity_cutoff_hz if fx.velocity_filter else 0.0,
                              p.delay_samples if fx.delay else 0)
-    base, variant = METHOD_VARIANTS[method]
-    guards = Guards(p.velocity_threshold, p.passivation_cap)
-    pas = Passivator(dt, base, variant, guards, memory_resolution=resolution)
+    pas = make_passivator(p, method)
 
     n = p.steps
     last = n - 1
@@ -363,8 +408,12 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
         absorbed = s0 + f_h * (q - q0) - (half_m * v * v + half_kh * (q - r) ** 2)
         if abs(e_c) > e_scale:
             e_scale = abs(e_c)
+        if sliding:
+            # The moving set-point's work has no closed form at the samples: judge the
+            # wall's own true energy, at every sample (stricter: without the dampers' D).
+            absorbed = e_c
         # Judged out of the wall (where it holds no energy) and at the end of the run.
-        if q <= s or k == last:
+        if sliding or q <= s or k == last:
             margin = absorbed + rel * e_scale + floor
             if margin < min_margin:
                 min_margin = margin
@@ -393,8 +442,17 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
         tail = qs[max(c, steps + 1 - w):]
         late = float(np.max(tail) - np.min(tail))
     amp_floor = p.amplitude_floor_counts * resolution + p.amplitude_floor
+    w_smooth = 20
     # A run stopped early has no late window: decay is then not demonstrated.
     decay_ok = steps == n and late <= max(p.decay_ratio * early, amp_floor)
+    chatter = 0.0
+    if sliding and steps > 2 * w_smooth:
+        # The slide itself is slow: what a 20-sample moving average does not follow in the
+        # late window is chatter. Judged like the decay floor (2 counts + 1 µm).
+        smooth = np.convolve(qs, np.ones(w_smooth) / w_smooth, mode='same')
+        resid = (qs - smooth)[max(w_smooth, steps + 1 - w):steps + 1 - w_smooth]
+        chatter = float(np.max(resid) - np.min(resid)) if resid.size else 0.0
+        decay_ok = steps == n and chatter <= amp_floor
 
     ideal = np.where(pen > 0.0, stiffness * pen + damping * vs[:steps], 0.0)
     contact = (pen > 0.0) | (applied != 0.0)
@@ -419,10 +477,14 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
         rms_force_error_n=rms_err, rms_force_error_rel=rms_rel,
         peak_passivation_force_n=float(np.max(np.abs(fds))) if fds.size else 0.0,
         symmetry_index=sym,
+        chatter_m=chatter,
         counters={'passivation': pas.passivation_count,
                   'velocity_guard': pas.velocity_guard_count,
                   'force_guard': pas.force_guard_count,
-                  'saturation': device.saturation_count})
+                  'energy_band': pas.band_count,
+                  'force_bound': pas.bound_count,
+                  'saturation': device.saturation_count,
+                  'steps': steps})
 
 
 def _worst(values: list[float | None]) -> float | None:

@@ -31,16 +31,23 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from edcc_ros.core.stability import (EFFECTS, Effects, evaluate_point,
+from edcc_ros.core.stability import (EFFECTS, Effects, evaluate_point, KNOWLEDGE,
                                      largest_stable_stiffness, METHOD_VARIANTS, Protocol)
 from edcc_ros.tools.plotting import format_value
 
 METHODS = tuple(METHOD_VARIANTS)
-PASSIVATED = tuple(m for m in METHODS if m != 'none')
+#: The common stiffness is the largest at which both of these are stable at B = 0.
+COMPARED = ('tdpa', 'edcc')
 DAMPING_FULL = (-20.0, -10.0, -5.0, -2.0, -1.0, 0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
 DAMPING_QUICK = (-5.0, 0.0, 5.0)
 COLORS = {'none': '#7f7f7f', 'tdpa': '#d62728', 'edcc': '#1f77b4', 'edcc_strict': '#2ca02c',
-          'edcc_passive': '#9467bd'}
+          'edcc_passive': '#9467bd', 'tdpa_blind': '#ff9896', 'edcc_blind': '#aec7e8'}
+#: The resting-contact target of docs/stability.md: K [N/m], late p-p [counts], cap share.
+RESTING_K, RESTING_COUNTS, RESTING_CAP_SHARE = 1000.0, 2.0, 0.01
+#: The press-and-slide case: the hand's set-point slides +-2 mm at 1 Hz for 10 s.
+SLIDE = {'slide_amplitude': 2e-3, 'slide_frequency': 1.0, 'duration': 10.0,
+         'approach_velocities': (0.0,)}
+SLIDE_STIFFNESS = (1000.0, 3162.2776601683795)
 TRANSPARENCY = (('rms_force_error_n', 'RMS(displayed - ideal force) [N]'),
                 ('peak_passivation_force_n', 'peak passivation force [N]'),
                 ('symmetry_index', 'symmetry index (0 = symmetric)'))
@@ -53,7 +60,8 @@ def studies(quick: bool) -> dict[str, tuple[Protocol, tuple[float, ...]]]:
         # The same protocol on a coarser grid (every 4th stiffness of the full one), so its
         # points are a subset of the full sweep's; only the grid and the studies shrink.
         return {'default': (base, DAMPING_QUICK),
-                'ideal': (base.with_(effects=Effects.none()), (0.0,))}
+                'ideal': (base.with_(effects=Effects.none()), (0.0,)),
+                'press_and_slide': (base.with_(**SLIDE), (0.0,))}
     out: dict[str, tuple[Protocol, tuple[float, ...]]] = {
         'default': (base, DAMPING_FULL),
         'cap_3n': (base.with_(max_passivation_force=3.0), DAMPING_FULL),
@@ -70,6 +78,12 @@ def studies(quick: bool) -> dict[str, tuple[Protocol, tuple[float, ...]]]:
     out['lenient_decay'] = (base.with_(decay_ratio=0.5), (0.0,))
     out['cap_3n_lenient_decay'] = (base.with_(max_passivation_force=3.0, decay_ratio=0.5),
                                    (0.0,))
+    # Which piece of device knowledge does what: each one taken away, and each one alone.
+    for item in KNOWLEDGE:
+        out[f'aware_without_{item}'] = (
+            base.with_(knowledge=tuple(k for k in KNOWLEDGE if k != item)), (0.0,))
+        out[f'aware_only_{item}'] = (base.with_(knowledge=(item,)), (0.0,))
+    out['press_and_slide'] = (base.with_(**SLIDE), (0.0,))
     return out
 
 
@@ -77,6 +91,11 @@ def stiffness_grid(quick: bool, points: int | None = None) -> list[float]:
     """Log-spaced stiffness from 1e2 to 1e6 N/m (33 points, 8 per decade; 9 if quick)."""
     n = points if points is not None else (9 if quick else 33)
     return [float(k) for k in np.logspace(2.0, 6.0, n)]
+
+
+def _slide_grid(ks: list[float]) -> list[float]:
+    """The slide case runs 10 s per point: only at the stiffnesses the docs discuss."""
+    return [k for k in ks if any(abs(k / s - 1.0) < 1e-9 for s in SLIDE_STIFFNESS)] or ks[:1]
 
 
 def _task(args: tuple[str, Protocol, float, float, str]) -> tuple[str, dict[str, Any]]:
@@ -117,7 +136,8 @@ def sweep(quick: bool, workers: int | None, points: int | None = None,
     if only:
         plan = {name: plan[name] for name in only}
     tasks = [(name, proto, k, b, m) for name, (proto, dampings) in plan.items()
-             for b in dampings for k in ks for m in METHODS]
+             for b in dampings for k in (_slide_grid(ks) if name == 'press_and_slide' else ks)
+             for m in METHODS]
     results: dict[str, list[dict[str, Any]]] = {name: [] for name in plan}
     bar = Progress(len(tasks))
     n_workers = workers or os.cpu_count() or 1
@@ -156,9 +176,9 @@ def _at(points: list[dict[str, Any]], method: str, k: float, b: float = 0.0
 def summarize(doc: dict[str, Any]) -> dict[str, Any]:
     """Per study: largest stable K at B = 0, transparency at a common K, the claim's verdict.
 
-    The common stiffness is the largest grid K at which every passivated method that is
-    stable anywhere is stable at B = 0 (so the comparison is between stable renderings);
-    the others, and none, are reported there too, marked unstable where they are.
+    The common stiffness is the largest grid K at which both device-aware TDPA and EDCC are
+    stable at B = 0 (so the claim compares stable renderings); the other methods are
+    reported there too, marked unstable where they are.
     """
     out: dict[str, Any] = {}
     for name, study in doc['studies'].items():
@@ -166,9 +186,9 @@ def summarize(doc: dict[str, Any]) -> dict[str, Any]:
         kmax = {m: largest_stable_stiffness(pts, m, 0.0) for m in METHODS}
         stable_fraction = {
             m: float(np.mean([p['stable'] for p in pts if p['method'] == m])) for m in METHODS}
-        # Over the passivated methods that have a stable range at all (strict EDCC may not).
-        passivated = [k for k in (kmax[m] for m in PASSIVATED) if k is not None]
-        common = min(passivated) if passivated else None
+        # Where both device-aware passivations render stably: the claim compares them there.
+        compared = [k for k in (kmax[m] for m in COMPARED) if k is not None]
+        common = min(compared) if compared else None
         transparency: dict[str, Any] = {}
         if common is not None:
             for m in METHODS:
@@ -185,7 +205,7 @@ def summarize(doc: dict[str, Any]) -> dict[str, Any]:
             claim['edcc_widens_stable_range'] = ke > kt
             claim['edcc_to_tdpa_stiffness_ratio'] = ke / kt if kt > 0 else None
         te, tt = transparency.get('edcc'), transparency.get('tdpa')
-        if te and tt:
+        if te and tt and te['stable'] and tt['stable']:
             claim['edcc_less_force_error'] = te['rms_force_error_n'] < tt['rms_force_error_n']
             claim['edcc_smaller_peak_passivation'] = (
                 te['peak_passivation_force_n'] < tt['peak_passivation_force_n'])
@@ -193,8 +213,48 @@ def summarize(doc: dict[str, Any]) -> dict[str, Any]:
                 claim['edcc_more_symmetric'] = te['symmetry_index'] < tt['symmetry_index']
         claim['holds'] = bool(claim.get('edcc_widens_stable_range')
                               and claim.get('edcc_less_force_error'))
+        resolution = study['protocol']['derived']['resolution_m']
+        resting: dict[str, Any] = {}
+        for m in METHODS:
+            p = _at(pts, m, RESTING_K)
+            case = next((c for c in p['cases'] if c['approach_velocity'] == 0.0), None) \
+                if p is not None else None
+            if case is not None:
+                n = max(1, case['counters']['steps'])
+                resting[m] = {
+                    'stable': case['stable'],
+                    'late_amplitude_counts': (case['late_amplitude_m'] / resolution
+                                              if resolution > 0 else None),
+                    'chatter_counts': (case['chatter_m'] / resolution
+                                       if resolution > 0 and case['chatter_m'] else None),
+                    'share_at_cap': case['counters']['force_guard'] / n,
+                    'share_at_bound': case['counters']['force_bound'] / n,
+                    'rms_force_error_n': case['rms_force_error_n'],
+                    'peak_passivation_force_n': case['peak_passivation_force_n'],
+                    'worst_generated_j': case['worst_generated_j']}
+        targets: dict[str, Any] = {}
+        ke, kt, kn = kmax['edcc'] or 0.0, kmax['tdpa'] or 0.0, kmax['none'] or 0.0
+        targets['edcc_over_tdpa_stiffness'] = ke / kt if kt > 0 else None
+        targets['edcc_over_none_stiffness'] = ke / kn if kn > 0 else None
+        targets['stiffness_2x_tdpa_and_3x_none'] = bool(ke >= 2 * kt and ke >= 3 * kn)
+        te, tt = transparency.get('edcc'), transparency.get('tdpa')
+        targets['less_error_and_peak_than_tdpa'] = bool(
+            te and tt and te['stable'] and tt['stable']
+            and te['rms_force_error_n'] < tt['rms_force_error_n']
+            and te['peak_passivation_force_n'] < tt['peak_passivation_force_n'])
+        targets['larger_stable_fraction'] = bool(
+            stable_fraction['edcc'] > stable_fraction['tdpa']
+            and stable_fraction['edcc'] > stable_fraction['none'])
+        r = resting.get('edcc')
+        targets['resting_contact_within_2_counts_and_cap_below_1pct'] = bool(
+            r and r['late_amplitude_counts'] is not None
+            and r['late_amplitude_counts'] <= RESTING_COUNTS
+            and r['share_at_cap'] < RESTING_CAP_SHARE)
         out[name] = {
             'effects': study['protocol']['derived']['effects_label'],
+            'knowledge': study['protocol']['knowledge'],
+            'resting_contact_at_1kn_per_m': resting,
+            'targets': targets,
             'passivation_cap_n': study['protocol']['max_passivation_force'],
             'velocity_threshold_m_per_s': study['protocol']['velocity_threshold'],
             'largest_stable_stiffness_n_per_m': kmax,
@@ -235,6 +295,10 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f'  {name} @ {_fmt(s["common_stiffness_n_per_m"])} N/m: '
                      + ', '.join(cells))
     lines.append('  (* = unstable at that stiffness)')
+    lines.append('targets (docs/stability.md)')
+    for name, s in summary.items():
+        t = s['targets']
+        lines.append(f'  {name}: ' + ', '.join(f'{k}={_fmt(v)}' for k, v in sorted(t.items())))
     return '\n'.join(lines)
 
 
