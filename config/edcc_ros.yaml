@@ -53,6 +53,8 @@ passivation:
     max_force: 0.0              # [N or N·m]; 0 no cap
     memory_resolution: 0.0      # [m or rad]
     memory_capacity: 1000000
+    encoder_resolution: 0.0     # [m or rad] the device's encoder step; 0 exact positions
+    velocity_cutoff_hz: 0.0     # [Hz] the device's velocity low-pass; 0 none
     command_delay: 0            # [samples] between a command and its effect; with
                                 # device_driver: its command_delay (2)
     unanswered: hold            # hold | zero (device_driver with timed commands)

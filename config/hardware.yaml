@@ -13,6 +13,7 @@ passivation:
     prediction: acceleration
     max_effort: 2.0             # [N·m or N] = device_driver's max_effort
     memory_resolution: 0.00015339807878856412  # [rad] the encoder resolution below
+    encoder_resolution: 0.00015339807878856412  # [rad] the same: the device rules use it
 virtual_environment:
   ros__parameters:
     mode: realtime

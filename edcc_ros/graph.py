@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from edcc_ros.core.plants import encoder_resolution
 from edcc_ros.core.scenarios import Scenario
 
 _HERE = Path(__file__).resolve().parent
@@ -99,6 +100,9 @@ def use_hardware(params: dict[str, dict[str, Any]], scenario: Scenario, port: st
     driver = driver_parameters(scenario, port, auto_enable)
     params.setdefault('device_driver', {}).update(driver)
     use_timed_commands(params, 'device_driver', command_delay, driver['max_effort'])
+    # The passivation's device rules (docs/device-aware.md) use the driver's resolution.
+    params['passivation']['encoder_resolution'] = encoder_resolution(
+        driver['pulses_per_rev'], driver['decoding'], driver['transmission_ratio'])
 
 
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:

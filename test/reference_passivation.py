@@ -1,4 +1,8 @@
-"""EDCC, TDPA and no passivation, as one predictive controller (paper Section II).
+"""FROZEN COPY, for test/test_device_aware.py only: edcc_ros/core/passivation.py as it was
+before the device-aware rules (commit 5669074). The bit-identity test compares the package's
+controller at encoder_resolution = 0 with this one; do not edit it to make that test pass.
+
+EDCC, TDPA and no passivation, as one predictive controller (paper Section II).
 
 Each sample the controller
 

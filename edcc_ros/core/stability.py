@@ -374,6 +374,7 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
     last = n - 1
     grace, violating = p.energy_grace_samples, 0
     half_m, half_kh = 0.5 * mass, 0.5 * k_h
+    w_h, r_now = 0.0, r
     s0 = half_m * v0 * v0 + half_kh * (q0 - r) ** 2
     rel, floor = p.energy_tolerance, 0.5 * stiffness * resolution ** 2 + p.energy_floor
     limit = p.divergence_limit
@@ -403,16 +404,22 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
             qs[k + 1], vs[k + 1] = q_next, v
             break
         e_c += applied_prev * (q_next - q)
+        if sliding:
+            # The human's work through the moving set-point, exact at the samples: its
+            # damper term over the sample (r' is held, as the plant holds it), and the jump
+            # of the hand spring's energy when the set-point moves on at the sample.
+            r_k, rd_k = setpoint(k * dt)
+            r_next = setpoint((k + 1) * dt)[0]
+            w_h += b_h * rd_k * (q_next - q) + half_kh * (
+                (q_next - r_next) ** 2 - (q_next - r_k) ** 2)
+            r_now = r_next
         q = q_next
         # E_c + D = S_0 + W - S, exact at the samples (module docstring).
-        absorbed = s0 + f_h * (q - q0) - (half_m * v * v + half_kh * (q - r) ** 2)
+        absorbed = s0 + f_h * (q - q0) + w_h - (half_m * v * v + half_kh * (q - r_now) ** 2)
         if abs(e_c) > e_scale:
             e_scale = abs(e_c)
-        if sliding:
-            # The moving set-point's work has no closed form at the samples: judge the
-            # wall's own true energy, at every sample (stricter: without the dampers' D).
-            absorbed = e_c
-        # Judged out of the wall (where it holds no energy) and at the end of the run.
+        # Judged out of the wall (where it holds no energy) and at the end of the run; in
+        # the sliding case, which never leaves the wall, at every sample (stricter).
         if sliding or q <= s or k == last:
             margin = absorbed + rel * e_scale + floor
             if margin < min_margin:

@@ -23,6 +23,7 @@ from std_srvs.srv import Trigger
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
                                       VARIANTS)
 from edcc_ros.core.records import STATE_FIELDS
+from edcc_ros.core.validation import non_negative
 from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
                                    observer_qos, ParameterHelper, run, sample_qos,
                                    stamp_ns)
@@ -62,6 +63,15 @@ class PassivationNode(GraphNode):
           "node did not answer in time: 'hold' (the previous command) or 'zero' "
           '(device_driver with timed commands, command_delay >= 1)', read_only=True,
           choices=UNANSWERED)
+        d('encoder_resolution', 0.0, 'the encoder resolution [m or rad] the positions are '
+          'quantized to (device_driver: 2 pi / (pulses_per_rev decoding transmission_ratio)); '
+          'the passivation derives its energy band, velocity floor and force bound from it '
+          '(docs/device-aware.md); 0 for exact positions (the paper\'s controller)',
+          read_only=True, low=0.0, high=1.0)
+        d('velocity_cutoff_hz', 0.0, 'cutoff [Hz] of the low-pass the device applies to the '
+          'velocity it publishes (device_driver: its velocity_cutoff_hz); told it, the '
+          'passivation differentiates the positions itself (the filter\'s lag would put f_d '
+          'out of phase); 0 for none', read_only=True, low=0.0, high=1e6)
         d('memory_capacity', 1_000_000, 'hard bound on EDCC memory entries', read_only=True,
           low=1, high=100_000_000)
         d('wait_for_subscribers', 0, 'answer samples only once ~/state has this many matched '
@@ -74,7 +84,8 @@ class PassivationNode(GraphNode):
                               self._make_guards(v), v['memory_resolution'],
                               v['memory_capacity'], v['command_delay'], v['unanswered'],
                               v['max_effort'] if v['max_effort'] > 0 else math.inf,
-                              v['prediction'])
+                              v['prediction'], v['encoder_resolution'],
+                              v['velocity_cutoff_hz'])
         self.joint_name: str = v['joint_name']
         self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'superseded': 0,
                                         'unmatched': 0}
@@ -117,6 +128,8 @@ class PassivationNode(GraphNode):
                              f'{", ".join(VARIANTS)}')
         if name in ('velocity_threshold', 'max_force'):
             self._make_guards(pending)
+        if name in ('encoder_resolution', 'velocity_cutoff_hz'):
+            non_negative(name, value)
 
     def _apply(self, changes: dict[str, Any]) -> None:
         v = dict(self._params.values)

@@ -1,0 +1,232 @@
+"""The device-aware passivation (docs/device-aware.md): each rule on a case with a known
+answer, bit-identity with the paper's controller at q = 0, and passivity in the true energy."""
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from edcc_ros.core.filters import VelocityEstimator
+from edcc_ros.core.memory import ErrorEnergyMemory
+from edcc_ros.core.passivation import DEVICE_RULES, Guards, Passivator
+from edcc_ros.core.plants import quantize
+from edcc_ros.core.scenarios import SCENARIOS
+from edcc_ros.core.stability import make_passivator, Protocol, run_case
+import reference_passivation
+
+DT = 1e-3
+Q = 1.5339807878856412e-05          # the sweep's encoder step [m]
+ALPHA_100HZ = 1.0 - math.exp(-2.0 * math.pi * 100.0 * DT)
+
+
+# -- q = 0: the paper's controller, bit for bit ------------------------------------------
+
+def _loop(sc, pas):
+    env, dev = sc.make_environment(), sc.make_device()
+    applied, out = 0.0, []
+    for _ in range(sc.steps):
+        y, v = dev.read()
+        if not math.isfinite(y) or abs(y) > sc.divergence_limit:
+            break
+        f = pas.step(y, v, env.surface, env.force(y, v), applied)
+        applied = -dev.write(-f)
+        out.append((f, pas.energy, pas.passivation_force, pas.predicted_energy,
+                    pas.reference_energy, pas.revisit))
+    return out
+
+
+@pytest.mark.parametrize('name', sorted(SCENARIOS))
+@pytest.mark.parametrize('method, variant', [('none', 'dissipative'), ('tdpa', 'dissipative'),
+                                             ('edcc', 'dissipative'), ('edcc', 'strict'),
+                                             ('edcc', 'passive')])
+def test_with_encoder_resolution_zero_the_controller_is_the_old_one_bit_for_bit(
+        name, method, variant):
+    """Every reproduce_paper scenario, against the controller as it was before the device
+    rules (test/reference_passivation.py, a frozen copy), with the scenario's own memory
+    resolution, delay and guards: every output of every sample is identical (==, and NaN
+    where NaN)."""
+    sc = SCENARIOS[name]
+    args = (sc.dt, method, variant, sc.guards, sc.resolution)
+    kw = {'command_delay': sc.command_delay}
+    old = _loop(sc, reference_passivation.Passivator(*args, **kw))
+    new = _loop(sc, Passivator(*args, **kw, encoder_resolution=0.0))
+    assert len(old) == len(new) > 0
+    assert np.array_equal(np.array(old, dtype=float), np.array(new, dtype=float),
+                          equal_nan=True)
+
+
+def test_bit_identity_holds_with_delay_saturation_and_acceleration_too():
+    sc = SCENARIOS['pendulum'].with_(command_delay=2)
+    for kw in ({'max_effort': 2.0}, {'max_effort': 2.0, 'prediction': 'acceleration'}):
+        args = (sc.dt, 'edcc', 'dissipative', sc.guards, sc.resolution, 1_000_000, 2, 'zero')
+        old = _loop(sc, reference_passivation.Passivator(*args, **kw))
+        new = _loop(sc, Passivator(*args, **kw))
+        assert np.array_equal(np.array(old, dtype=float), np.array(new, dtype=float),
+                              equal_nan=True)
+
+
+# -- validation ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'encoder_resolution': -1e-6}, 'encoder_resolution'),
+    ({'encoder_resolution': math.nan}, 'encoder_resolution'),
+    ({'encoder_resolution': math.inf}, 'encoder_resolution'),
+    ({'velocity_cutoff_hz': -1.0}, 'velocity_cutoff_hz'),
+    ({'velocity_cutoff_hz': math.nan}, 'velocity_cutoff_hz'),
+    ({'device_rules': ('energy_band', 'magic')}, 'device rule'),
+])
+def test_bad_device_information_is_rejected_with_its_name(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Passivator(DT, **kwargs)
+
+
+# -- rule (b): the velocity quantum --------------------------------------------------------
+
+@pytest.mark.parametrize('cutoff, alpha', [(0.0, 1.0), (100.0, ALPHA_100HZ)])
+def test_quantization_moves_a_velocity_estimate_by_less_than_alpha_q_over_dt(cutoff, alpha):
+    """Rule (b)'s premise: the estimate from encoder positions differs from the same estimate
+    from true positions by less than alpha q / dt, for any motion."""
+    rng = random.Random(4)
+    exact, coarse = VelocityEstimator(DT, cutoff), VelocityEstimator(DT, cutoff)
+    x, v, worst = 0.1, 0.0, 0.0
+    for _ in range(20000):
+        v += rng.gauss(0.0, 2e-3)
+        v *= 0.999
+        x += v * DT
+        err = abs(coarse.update(quantize(x, Q)) - exact.update(x))
+        worst = max(worst, err)
+    bound = alpha * Q / DT
+    assert worst < bound
+    assert worst > 0.8 * bound       # and the bound is tight: quantization alone reaches it
+
+
+def _revisiting(rules, cutoff=0.0, q=Q, fc=1.0, energy=1e-4):
+    """A controller that has a memory 0 .. 10 counts deep (E_mem = 1e-4 J/count * counts,
+    slope dE/de = -1e-4 / q) and now observes E = ``energy`` at 5 counts."""
+    pas = Passivator(DT, 'edcc', guards=Guards(velocity_threshold=0.0),
+                     encoder_resolution=q, velocity_cutoff_hz=cutoff, device_rules=rules)
+    mem = pas.memory
+    for n in range(11):
+        mem.record(-n * q, 1e-4 * n)
+    pas.observe(0.1 + 5 * q, 0.0)
+    pas.energy = energy
+    return pas
+
+
+def test_velocity_floor_ignores_a_violation_below_one_velocity_quantum():
+    # Filtered at 100 Hz: the quantum is alpha q / dt = 7.16 mm/s.
+    quantum = ALPHA_100HZ * Q / DT
+    rules = ('velocity_floor',)
+    below = _revisiting(rules, cutoff=100.0)
+    below.control(0.1 + 5 * Q, -0.99 * quantum, 0.1, 1.0)
+    assert below.passivation_force == 0.0 and below.velocity_guard_count == 1
+    above = _revisiting(rules, cutoff=100.0)
+    above.control(0.1 + 5 * Q, -1.01 * quantum, 0.1, 1.0)
+    assert above.passivation_force != 0.0 and above.velocity_guard_count == 0
+    # Without the rule, the paper's controller divides by the smaller speed too.
+    blind = _revisiting((), cutoff=100.0)
+    blind.control(0.1 + 5 * Q, -0.99 * quantum, 0.1, 1.0)
+    assert blind.passivation_force != 0.0
+
+
+# -- rule (a): the energy band -------------------------------------------------------------
+
+def test_energy_band_ignores_violations_the_encoder_alone_can_make():
+    """The band is q |f_c + dE_mem/de|: here q |1 N - 1e-4 J / q| = |1.53e-5 - 1e-4| J."""
+    slope = -1e-4 / Q                                # dE_mem/de of the stored segments
+    assert ErrorEnergyMemory.slope is not None
+    band = Q * abs(1.0 + slope)
+    v = -2 * Q / DT                                   # two counts per sample, releasing
+    e_pred_mem = 1e-4 * 3                              # e_pred = 3 counts
+    for inside, deficit in ((True, 0.99 * band), (False, 1.01 * band)):
+        # E_pred = E + f_c v dt; choose E so that E_mem(e_pred) - E_pred = deficit.
+        energy = e_pred_mem - deficit - 1.0 * v * DT
+        pas = _revisiting(('energy_band',), energy=energy)
+        pas.control(0.1 + 5 * Q, v, 0.1, 1.0)
+        assert pas.memory.slope(-3 * Q) == pytest.approx(slope)
+        assert pas.reference_energy == pytest.approx(e_pred_mem)
+        if inside:
+            assert pas.passivation_force == 0.0 and pas.band_count == 1
+        else:
+            # Outside the band: eq. 10 unchanged, f_d = -(E_pred - E_mem) / (v dt).
+            assert pas.passivation_force == pytest.approx(deficit / (v * DT))
+            assert pas.band_count == 0
+
+
+# -- rule (c): the force bound -------------------------------------------------------------
+
+@pytest.mark.parametrize('cutoff, alpha', [(0.0, 1.0)])
+def test_force_bound_is_the_band_over_the_displacement_quantum(cutoff, alpha):
+    """|f_d| <= q |f_c + s| / (alpha q) = |f_c + s| / alpha; here |1 - 6.52| = 5.52 N."""
+    slope = -1e-4 / Q
+    v = -Q / DT                                       # one count per sample
+    energy = 1e-4 * 4 - 5e-3                          # a deficit of 5 mJ: eq. 10 asks 326 N
+    pas = _revisiting(('force_bound',), cutoff=cutoff, energy=energy)
+    pas.control(0.1 + 5 * Q, v, 0.1, 1.0)
+    bound = abs(1.0 + slope) / alpha
+    assert pas.passivation_force == pytest.approx(-bound)
+    assert pas.bound_count == 1 and pas.force_guard_count == 0
+
+
+def test_with_the_drivers_filter_known_the_velocity_is_the_encoder_difference():
+    pas = Passivator(DT, 'none', encoder_resolution=Q, velocity_cutoff_hz=100.0)
+    pas.step(0.1, 0.0, 0.2, 2.0, 0.0)
+    pas.step(0.1 + 3 * Q, 0.5, 0.2, 2.0, 2.0)       # the filtered 0.5 m/s is ignored
+    assert pas.predicted_energy == pytest.approx(pas.energy + 2.0 * 3 * Q)
+    told_nothing = Passivator(DT, 'none', encoder_resolution=Q)
+    told_nothing.step(0.1, 0.0, 0.2, 2.0, 0.0)
+    told_nothing.step(0.1 + 3 * Q, 0.5, 0.2, 2.0, 2.0)
+    assert told_nothing.predicted_energy == pytest.approx(told_nothing.energy + 2.0 * 0.5 * DT)
+
+
+def test_every_rule_is_named_and_on_by_default():
+    pas = Passivator(DT, encoder_resolution=Q)
+    assert pas.device_rules == DEVICE_RULES
+
+
+# -- passivity in the true energy ----------------------------------------------------------
+
+def _true_wall_energy(protocol, stiffness, method, approach=0.0):
+    """The sweep's closed loop, returning the wall's true energy E_c,k (true positions, the
+    force applied) and the applied force per sample."""
+    from edcc_ros.core.environments import make_environment
+    from edcc_ros.core.plants import LinearPlant, SimulatedDevice
+    p = protocol
+    s, r = p.surface, p.setpoint
+    plant = LinearPlant(p.dt, p.mass, p.damping, 0.0, p.hand_stiffness, p.hand_damping,
+                        lambda t: (r, 0.0), s if approach == 0.0 else s - p.approach_gap,
+                        approach)
+    dev = SimulatedDevice(plant, p.dt, p.resolution, p.max_force, p.velocity_cutoff_hz,
+                          p.delay_samples)
+    env = make_environment('spring_damper', s, stiffness=stiffness, damping=0.0)
+    pas = make_passivator(p, method)
+    applied, e_c, q = 0.0, 0.0, plant.position
+    energy, forces = [], []
+    for _ in range(p.steps):
+        y, v = dev.read()
+        applied = -dev.write(-pas.step(y, v, s, env.force(y, v), applied))
+        e_c += applied * (plant.position - q)
+        q = plant.position
+        energy.append(e_c)
+        forces.append(applied)
+    return np.array(energy), np.array(forces), pas
+
+
+@pytest.mark.parametrize('stiffness', [1000.0, 3162.2776601683795])
+def test_quantized_resting_contact_is_passive_in_the_true_energy(stiffness):
+    """The wall's energy from the *true* positions and the applied force never goes below
+    -q max|f| (one count of the largest force: what the encoder cannot resolve), in resting
+    contact pressed by the hand, with every device effect on; and the device-aware EDCC
+    settles within 2 counts without touching the 10 N cap."""
+    p = Protocol()
+    energy, forces, pas = _true_wall_energy(p, stiffness, 'edcc')
+    bound = p.resolution * np.max(np.abs(forces))
+    assert energy.min() >= -bound, (energy.min(), bound)
+    case = run_case(p, stiffness, 0.0, 'edcc', 0.0)
+    assert case.stable and case.late_amplitude_m <= 2 * p.resolution
+    assert pas.force_guard_count == 0
+    # The device-blind controller, for contrast, limit-cycles at the cap at 1 kN/m.
+    if stiffness == 1000.0:
+        blind = run_case(p, stiffness, 0.0, 'edcc_blind', 0.0)
+        assert not blind.stable and blind.counters['force_guard'] > 100
