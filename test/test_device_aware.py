@@ -230,3 +230,34 @@ def test_quantized_resting_contact_is_passive_in_the_true_energy(stiffness):
     if stiffness == 1000.0:
         blind = run_case(p, stiffness, 0.0, 'edcc_blind', 0.0)
         assert not blind.stable and blind.counters['force_guard'] > 100
+
+
+def test_pendulum_with_the_hardware_settings_leaves_the_wall_passive_to_a_count(capsys):
+    """The emulator test's set-up in simulation (d = 2, zero for unanswered samples, the
+    acceleration prediction, 2 N·m): every wall exit of the device-aware EDCC, taken once its
+    last force has acted, is within one count under full effort (q x 2 N·m = 0.31 mJ) of 0."""
+    sc = SCENARIOS['pendulum'].with_(command_delay=2)
+    count = sc.resolution * 2.0
+    worst = {}
+    for method in ('tdpa', 'edcc'):
+        for q in (0.0, sc.resolution):
+            env, dev = sc.make_environment(), sc.make_device()
+            pas = Passivator(sc.dt, method, guards=sc.guards, memory_resolution=sc.resolution,
+                             command_delay=2, unanswered='zero', prediction='acceleration',
+                             max_effort=2.0, encoder_resolution=q)
+            applied, energy, pos = 0.0, [], []
+            for _ in range(sc.steps):
+                y, v = dev.read()
+                applied = -dev.write(-pas.step(y, v, env.surface, env.force(y, v), applied))
+                energy.append(pas.energy)
+                pos.append(y)
+            inside = np.array(pos) > sc.surface
+            exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + 2
+            exits = exits[exits < len(pos)]
+            assert len(exits) >= 3
+            worst[method, q > 0] = float(np.array(energy)[exits].min())
+    with capsys.disabled():
+        print('\nworst exit energy [mJ]: ' + ', '.join(
+            f'{m} {"aware" if a else "blind"} {e * 1e3:+.4f}' for (m, a), e in worst.items()))
+    assert worst['edcc', True] >= -count
+    assert worst['edcc', False] >= -count

@@ -119,3 +119,22 @@ def test_sweep_cli_smoke(tmp_path, capsys):
     assert (tmp_path / 'zwidth_default.png').stat().st_size > 0
     assert (tmp_path / 'transparency_default.png').stat().st_size > 0
     assert 'largest stable stiffness' in capsys.readouterr().out
+    # Device-aware and device-blind forms side by side; the targets and the resting contact.
+    assert {'tdpa_blind', 'edcc_blind', 'tdpa', 'edcc'} <= set(METHODS)
+    default = summary['default']
+    assert set(default['targets']) == {
+        'edcc_over_tdpa_stiffness', 'edcc_over_none_stiffness', 'stiffness_2x_tdpa_and_3x_none',
+        'less_error_and_peak_than_tdpa', 'larger_stable_fraction',
+        'resting_contact_within_2_counts_and_cap_below_1pct'}
+    assert doc['studies']['press_and_slide']['protocol']['slide_amplitude'] > 0
+
+
+def test_quick_sweep_as_ci_runs_it(tmp_path):
+    """``stability_sweep --quick`` exactly (the CI smoke run): at 1 kN/m in resting contact
+    the device-aware EDCC settles within 2 counts off the cap, the blind one does not."""
+    assert main(['--out', str(tmp_path), '--quick']) == 0
+    summary = json.loads((tmp_path / 'summary.json').read_text())
+    resting = summary['default']['resting_contact_at_1kn_per_m']
+    assert resting['edcc']['stable'] and resting['edcc']['late_amplitude_counts'] <= 2.0
+    assert resting['edcc']['share_at_cap'] < 0.01
+    assert not resting['edcc_blind']['stable'] and resting['edcc_blind']['share_at_cap'] > 0.1

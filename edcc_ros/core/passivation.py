@@ -54,6 +54,15 @@ the forces the actuator can apply. ``f_c`` is clipped to ``±max_effort`` before
 flight counts as absorbing more energy than it will, and the next forces may return energy
 the wall never took. ``inf`` (the default) is the paper's controller.
 
+Device-aware rules (an extension; docs/device-aware.md derives them): with
+``encoder_resolution = q > 0`` the controller knows its positions are multiples of q. Eq. 10
+then acts only (a) on violations larger than ``q |f_c + dE_mem/de|``, what the encoder alone
+can make E and E_mem differ by; (b) above one velocity quantum ``alpha q / dt`` (alpha the gain
+of the driver's low-pass, 1 without); and (c) with ``|f_d| <= |f_c + dE_mem/de| / alpha``. Told
+the driver's ``velocity_cutoff_hz``, it differentiates the positions itself instead of using
+the filtered, lagging velocity. ``device_rules`` switches each rule (for ablations). With
+``q = 0`` and no cutoff none of this runs: the controller is the paper's, bit for bit.
+
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
 """
@@ -108,6 +117,8 @@ class Passivator:
     ``force_guard_count``      samples where f_d was capped at ``max_force``
     ``switch_limit_count``     samples where a method switch's force step was limited
     ``passivation_count``      samples with f_d != 0
+    ``band_count``             violations ignored inside the energy band (device rule a)
+    ``bound_count``            samples where f_d was limited by the force bound (rule c)
     """
 
     __slots__ = ('dt', 'method', 'variant', 'guards', 'observer', 'memory', 'energy',

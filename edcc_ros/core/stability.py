@@ -71,6 +71,17 @@ computed from the plant's state at the samples, so no quadrature error enters.
 
 A case stops at its first violation; transparency figures are meaningful for stable cases.
 
+Press and slide (``slide_amplitude > 0``): the hand's set-point slides sinusoidally while the
+hand presses, from resting contact. Its work ``W_k`` is then the damper term ``b_h r' dq`` per
+sample plus the jump ``k_h ((q - r_{k+1})^2 - (q - r_k)^2) / 2`` of the spring's energy when
+the set-point moves on, exact at the samples. The energy test applies at every sample. The
+decay test becomes a chatter test: the late peak-to-peak of the position minus its 20-sample
+moving average must stay below the amplitude floor.
+
+Methods: the device-aware ones are told what ``Protocol.knowledge`` lists (delay, saturation
+and the rules of docs/device-aware.md); ``tdpa_blind`` and ``edcc_blind`` are the paper's
+controller, told only the memory resolution (:func:`make_passivator`).
+
 Transparency figures (per case; a grid point reports the worst case)
 --------------------------------------------------------------------
 * ``rms_force_error_n``: RMS over the contact samples (true penetration > 0 or a non-zero

@@ -14,7 +14,9 @@ every method, on all cores, and writes
 
 A *study* is one protocol: the 2-D grid runs the default protocol (every effect on) and the
 same protocol with a tighter passivation-force cap; the 1-D studies at B = 0 switch the
-effects and guards one at a time, to say which effect decides the result.
+effects and guards one at a time, to say which effect decides the result, and the
+device-aware methods' knowledge (``aware_without_*``, ``aware_only_*``), to say which rule
+does what. ``press_and_slide`` is a 10 s pressed contact whose hand slides back and forth.
 """
 
 from __future__ import annotations
