@@ -100,9 +100,11 @@ def use_hardware(params: dict[str, dict[str, Any]], scenario: Scenario, port: st
     driver = driver_parameters(scenario, port, auto_enable)
     params.setdefault('device_driver', {}).update(driver)
     use_timed_commands(params, 'device_driver', command_delay, driver['max_effort'])
-    # The passivation's device rules (docs/device-aware.md) use the driver's resolution.
+    # The passivation's device rules (docs/device-aware.md) use the driver's resolution and
+    # velocity filter.
     params['passivation']['encoder_resolution'] = encoder_resolution(
         driver['pulses_per_rev'], driver['decoding'], driver['transmission_ratio'])
+    params['passivation']['velocity_cutoff_hz'] = driver['velocity_cutoff_hz']
 
 
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:

@@ -226,10 +226,13 @@ def test_quantized_resting_contact_is_passive_in_the_true_energy(stiffness):
     case = run_case(p, stiffness, 0.0, 'edcc', 0.0)
     assert case.stable and case.late_amplitude_m <= 2 * p.resolution
     assert pas.force_guard_count == 0
-    # The device-blind controller, for contrast, limit-cycles at the cap at 1 kN/m.
+    # The device-blind controller, for contrast, limit-cycles at the cap at 1 kN/m and
+    # drives the true energy far below that bound.
     if stiffness == 1000.0:
         blind = run_case(p, stiffness, 0.0, 'edcc_blind', 0.0)
         assert not blind.stable and blind.counters['force_guard'] > 100
+        blind_energy, blind_forces, _ = _true_wall_energy(p, stiffness, 'edcc_blind')
+        assert blind_energy.min() < -10 * p.resolution * np.max(np.abs(blind_forces))
 
 
 def test_pendulum_with_the_hardware_settings_leaves_the_wall_passive_to_a_count(capsys):
