@@ -264,3 +264,21 @@ def test_pendulum_with_the_hardware_settings_leaves_the_wall_passive_to_a_count(
             f'{m} {"aware" if a else "blind"} {e * 1e3:+.4f}' for (m, a), e in worst.items()))
     assert worst['edcc', True] >= -count
     assert worst['edcc', False] >= -count
+
+
+def test_within_the_horizon_of_the_surface_the_bound_yields_to_the_deficit():
+    """Rule (d): 2 counts inside, releasing at 1.5 counts per sample, e_pred = -0.5 count is
+    within the one-sample horizon of the surface. A 5 mJ deficit then may use up to
+    5 mJ / 0.5 count = 652 N, so eq. 10's 217 N is not cut to rule (c)'s 5.52 N."""
+    v = -1.5 * Q / DT
+    e_mem = 1e-4 * 0.5                                 # E_mem at e_pred = -0.5 count
+    energy = e_mem - 5e-3 - 1.0 * v * DT               # E_pred = E_mem - 5 mJ
+    expected = 5e-3 / (v * DT)
+    for rules, fd in ((('force_bound', 'surface_horizon'), expected),
+                      (('force_bound',), -abs(1.0 - 1e-4 / Q))):
+        pas = _revisiting(rules, energy=energy)
+        pas.observe(0.1 + 2 * Q, 0.0)
+        pas.energy = energy
+        pas.control(0.1 + 2 * Q, v, 0.1, 1.0)
+        assert pas.reference_energy == pytest.approx(e_mem)
+        assert pas.passivation_force == pytest.approx(fd), rules

@@ -58,7 +58,9 @@ Device-aware rules (an extension; docs/device-aware.md derives them): with
 ``encoder_resolution = q > 0`` the controller knows its positions are multiples of q. Eq. 10
 then acts only (a) on violations larger than ``q |f_c + dE_mem/de|``, what the encoder alone
 can make E and E_mem differ by; (b) above one velocity quantum ``alpha q / dt`` (alpha the gain
-of the driver's low-pass, 1 without); and (c) with ``|f_d| <= |f_c + dE_mem/de| / alpha``. Told
+of the driver's low-pass, 1 without); and (c) with ``|f_d| <= |f_c + dE_mem/de| / alpha``,
+except (d) within the prediction horizon of the surface, where it may remove the deficit over
+the distance left (``|f_d| <= deficit / |e_pred|``). Told
 the driver's ``velocity_cutoff_hz``, it differentiates the positions itself instead of using
 the filtered, lagging velocity. ``device_rules`` switches each rule (for ablations). With
 ``q = 0`` and no cutoff none of this runs: the controller is the paper's, bit for bit.
@@ -84,7 +86,8 @@ UNANSWERED = ('hold', 'zero')
 #: How the motion over the prediction horizon is extrapolated.
 PREDICTIONS = ('velocity', 'acceleration')
 #: The device-aware rules (docs/device-aware.md), all on by default when encoder_resolution > 0.
-DEVICE_RULES = ('energy_band', 'velocity_floor', 'force_bound', 'encoder_velocity')
+DEVICE_RULES = ('energy_band', 'velocity_floor', 'force_bound', 'surface_horizon',
+                'encoder_velocity')
 
 
 @dataclass(frozen=True)
@@ -129,7 +132,7 @@ class Passivator:
                  'prediction', '_x1', '_x2', '_seen', 'acceleration', '_accelerating',
                  'encoder_resolution', 'velocity_cutoff_hz', 'device_rules', '_aware',
                  '_dx_quantum', '_band', '_floor', '_bound', '_encoder_velocity',
-                 'band_count', 'bound_count', '_y', '_y_prev')
+                 'band_count', 'bound_count', '_y', '_y_prev', '_surface')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
@@ -147,6 +150,7 @@ class Passivator:
         self._band = 'energy_band' in self.device_rules
         self._floor = 'velocity_floor' in self.device_rules
         self._bound = 'force_bound' in self.device_rules
+        self._surface = 'surface_horizon' in self.device_rules
         # Told the driver's filter, the controller differentiates the positions itself: the
         # filter's lag (1 / (2 pi f_c)) would put f_d out of phase with the motion.
         self._encoder_velocity = ('encoder_velocity' in self.device_rules
@@ -326,7 +330,7 @@ class Passivator:
         if violated and self._aware:
             slope = (memory.slope(e_pred) if mode != _TDPA and memory.last_revisit
                      and ref != 0.0 else 0.0)
-            fd = self._device_aware_force(ref - e_pred_energy, power_dt, slope, fc)
+            fd = self._device_aware_force(ref - e_pred_energy, power_dt, slope, fc, e_pred)
         elif violated:
             guards = self.guards
             if abs(power_dt) < guards.velocity_threshold * dt:
@@ -367,10 +371,11 @@ class Passivator:
 
 
     def _device_aware_force(self, deficit: float, power_dt: float, slope: float,
-                            fc: float) -> float:
+                            fc: float, e_pred: float) -> float:
         """Eq. 10 with the device rules (docs/device-aware.md); ``deficit = E_ref - E_pred``.
 
         :param slope: dE_mem/de of the reference at e_pred (0 for TDPA or no revisit).
+        :param e_pred: the predicted error; the surface is e = 0.
         """
         # (a) What the encoder alone can make the comparison differ by: q |f_c - f_mem|.
         band = self.encoder_resolution * abs(fc + slope)
@@ -389,6 +394,13 @@ class Passivator:
         # the band: at most |f_c - f_mem| / alpha.
         if self._bound:
             bound = band / self._dx_quantum
+            # (d) Except when the surface, where eq. 12 asks E >= 0, lies within the
+            # prediction horizon: this is the last chance to remove the deficit, over the
+            # distance left to the surface.
+            if (self._surface and e_pred != 0.0
+                    and abs(e_pred) <= (self.command_delay + 1) * abs(power_dt)
+                    and abs(deficit) > bound * abs(e_pred)):
+                bound = abs(deficit) / abs(e_pred)
             if fd > bound or fd < -bound:
                 self.bound_count += 1
                 fd = bound if fd > 0.0 else -bound
