@@ -235,35 +235,51 @@ def test_quantized_resting_contact_is_passive_in_the_true_energy(stiffness):
         assert blind_energy.min() < -10 * p.resolution * np.max(np.abs(blind_forces))
 
 
-def test_pendulum_with_the_hardware_settings_leaves_the_wall_passive_to_a_count(capsys):
-    """The emulator test's set-up in simulation (d = 2, zero for unanswered samples, the
-    acceleration prediction, 2 N·m): every wall exit of the device-aware EDCC, taken once its
-    last force has acted, is within one count under full effort (q x 2 N·m = 0.31 mJ) of 0."""
-    sc = SCENARIOS['pendulum'].with_(command_delay=2)
-    count = sc.resolution * 2.0
-    worst = {}
-    for method in ('tdpa', 'edcc'):
-        for q in (0.0, sc.resolution):
-            env, dev = sc.make_environment(), sc.make_device()
-            pas = Passivator(sc.dt, method, guards=sc.guards, memory_resolution=sc.resolution,
-                             command_delay=2, unanswered='zero', prediction='acceleration',
-                             max_effort=2.0, encoder_resolution=q)
-            applied, energy, pos = 0.0, [], []
-            for _ in range(sc.steps):
-                y, v = dev.read()
-                applied = -dev.write(-pas.step(y, v, env.surface, env.force(y, v), applied))
-                energy.append(pas.energy)
-                pos.append(y)
-            inside = np.array(pos) > sc.surface
-            exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + 2
-            exits = exits[exits < len(pos)]
-            assert len(exits) >= 3
-            worst[method, q > 0] = float(np.array(energy)[exits].min())
+def _pendulum_exits(method, q, miss, rules=DEVICE_RULES):
+    """The emulator test's set-up in simulation: timed commands with d = 2 (the answer to
+    sample k acts over [k+2, k+3], or zero force if it was not answered), the acceleration
+    prediction, 2 N·m. ``miss`` is the share of samples left unanswered (seeded). Returns the
+    energy at every wall exit once the contact's last force has acted."""
+    sc, d = SCENARIOS['pendulum'], 2
+    rng = random.Random(3)
+    env, dev = sc.make_environment(), sc.make_device()
+    pas = Passivator(sc.dt, method, guards=sc.guards, memory_resolution=sc.resolution,
+                     command_delay=d, unanswered='zero', prediction='acceleration',
+                     max_effort=2.0, encoder_resolution=q, device_rules=rules)
+    plan, applied, energy, pos = [0.0] * d, 0.0, [], []
+    for _ in range(sc.steps):
+        y, v = dev.read()
+        pas.observe(y, applied)
+        plan.append(0.0 if rng.random() < miss else
+                    pas.control(y, v, env.surface, env.force(y, v)))
+        applied = -dev.write(-plan.pop(0))
+        energy.append(pas.energy)
+        pos.append(y)
+    inside = np.array(pos) > sc.surface
+    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + d
+    return np.array(energy)[exits[exits < len(pos)]]
+
+
+def test_pendulum_with_the_hardware_settings_stays_within_the_emulator_tests_bound(capsys):
+    """The emulator end-to-end test's passivity bound, in simulation: every exit above
+    -F q (d + 1)(d + 4) = -5.5 mJ and three quarters within one count under full effort
+    (F q = 0.31 mJ), with every answer in time and with a fifth of them missing."""
+    q = SCENARIOS['pendulum'].resolution
+    count = 2.0 * q
+    without_d = tuple(r for r in DEVICE_RULES if r != 'surface_horizon')
+    rows = []
+    for miss in (0.0, 0.2):
+        for method in ('tdpa', 'edcc'):
+            blind = _pendulum_exits(method, 0.0, miss)
+            aware = _pendulum_exits(method, q, miss)
+            rows.append(f'{method} miss {miss:.0%}: blind {blind.min() * 1e3:+.4f}, aware '
+                        f'{aware.min() * 1e3:+.4f}, aware without (d) '
+                        f'{_pendulum_exits(method, q, miss, without_d).min() * 1e3:+.4f}')
+            assert len(aware) >= 3
+            assert aware.min() >= -count * 3 * 6
+            assert np.mean(aware >= -count) >= 0.75
     with capsys.disabled():
-        print('\nworst exit energy [mJ]: ' + ', '.join(
-            f'{m} {"aware" if a else "blind"} {e * 1e3:+.4f}' for (m, a), e in worst.items()))
-    assert worst['edcc', True] >= -count
-    assert worst['edcc', False] >= -count
+        print('\nworst pendulum exit [mJ]:\n  ' + '\n  '.join(rows))
 
 
 def test_within_the_horizon_of_the_surface_the_bound_yields_to_the_deficit():
