@@ -81,11 +81,11 @@ def test_bad_device_information_is_rejected_with_its_name(kwargs, match):
         Passivator(DT, **kwargs)
 
 
-# -- rule (b): the velocity quantum --------------------------------------------------------
+# -- rule 2: the velocity quantum ----------------------------------------------------------
 
 @pytest.mark.parametrize('cutoff, alpha', [(0.0, 1.0), (100.0, ALPHA_100HZ)])
 def test_quantization_moves_a_velocity_estimate_by_less_than_alpha_q_over_dt(cutoff, alpha):
-    """Rule (b)'s premise: the estimate from encoder positions differs from the same estimate
+    """Rule 2's premise: the estimate from encoder positions differs from the same estimate
     from true positions by less than alpha q / dt, for any motion."""
     rng = random.Random(4)
     exact, coarse = VelocityEstimator(DT, cutoff), VelocityEstimator(DT, cutoff)
@@ -130,7 +130,7 @@ def test_velocity_floor_ignores_a_violation_below_one_velocity_quantum():
     assert blind.passivation_force != 0.0
 
 
-# -- rule (a): the energy band -------------------------------------------------------------
+# -- rule 3: the energy band ---------------------------------------------------------------
 
 def test_energy_band_ignores_violations_the_encoder_alone_can_make():
     """The band is q |f_c + dE_mem/de|: here q |1 N - 1e-4 J / q| = |1.53e-5 - 1e-4| J."""
@@ -154,7 +154,7 @@ def test_energy_band_ignores_violations_the_encoder_alone_can_make():
             assert pas.band_count == 0
 
 
-# -- rule (c): the force bound -------------------------------------------------------------
+# -- rule 4: the force bound ---------------------------------------------------------------
 
 @pytest.mark.parametrize('cutoff, alpha', [(0.0, 1.0)])
 def test_force_bound_is_the_band_over_the_displacement_quantum(cutoff, alpha):
@@ -273,7 +273,7 @@ def test_pendulum_with_the_hardware_settings_stays_within_the_emulator_tests_bou
             blind = _pendulum_exits(method, 0.0, miss)
             aware = _pendulum_exits(method, q, miss)
             rows.append(f'{method} miss {miss:.0%}: blind {blind.min() * 1e3:+.4f}, aware '
-                        f'{aware.min() * 1e3:+.4f}, aware without (d) '
+                        f'{aware.min() * 1e3:+.4f}, aware without rule 5 '
                         f'{_pendulum_exits(method, q, miss, without_d).min() * 1e3:+.4f}')
             assert len(aware) >= 3
             assert aware.min() >= -count * 3 * 6
@@ -283,9 +283,9 @@ def test_pendulum_with_the_hardware_settings_stays_within_the_emulator_tests_bou
 
 
 def test_within_the_horizon_of_the_surface_the_bound_yields_to_the_deficit():
-    """Rule (d): 2 counts inside, releasing at 1.5 counts per sample, e_pred = -0.5 count is
+    """Rule 5: 2 counts inside, releasing at 1.5 counts per sample, e_pred = -0.5 count is
     within the one-sample horizon of the surface. A 5 mJ deficit then may use up to
-    5 mJ / 0.5 count = 652 N, so eq. 10's 217 N is not cut to rule (c)'s 5.52 N."""
+    5 mJ / 0.5 count = 652 N, so eq. 10's 217 N is not cut to rule 4's 5.52 N."""
     v = -1.5 * Q / DT
     e_mem = 1e-4 * 0.5                                 # E_mem at e_pred = -0.5 count
     energy = e_mem - 5e-3 - 1.0 * v * DT               # E_pred = E_mem - 5 mJ

@@ -54,16 +54,21 @@ the forces the actuator can apply. ``f_c`` is clipped to ``±max_effort`` before
 flight counts as absorbing more energy than it will, and the next forces may return energy
 the wall never took. ``inf`` (the default) is the paper's controller.
 
-Device-aware rules (an extension; docs/device-aware.md derives them): with
-``encoder_resolution = q > 0`` the controller knows its positions are multiples of q. Eq. 10
-then acts only (a) on violations larger than ``q |f_c + dE_mem/de|``, what the encoder alone
-can make E and E_mem differ by; (b) above one velocity quantum ``alpha q / dt`` (alpha the gain
-of the driver's low-pass, 1 without); and (c) with ``|f_d| <= |f_c + dE_mem/de| / alpha``,
-except (d) within the prediction horizon of the surface, where it may remove the deficit over
-the distance left (``|f_d| <= deficit / |e_pred|``). Told
-the driver's ``velocity_cutoff_hz``, it differentiates the positions itself instead of using
-the filtered, lagging velocity. ``device_rules`` switches each rule (for ablations). With
-``q = 0`` and no cutoff none of this runs: the controller is the paper's, bit for bit.
+Device-aware rules (an extension; docs/device-aware.md derives them and numbers them 1-5):
+with ``encoder_resolution = q > 0`` the controller knows its positions are multiples of q.
+
+* Rule 1: told the driver's ``velocity_cutoff_hz``, it differentiates the positions itself
+  instead of using the filtered, lagging velocity.
+* Rule 2: eq. 10 acts only above one velocity quantum ``alpha q / dt`` (alpha the gain of the
+  driver's low-pass, 1 without one).
+* Rule 3: it acts only on violations larger than ``q |f_c + dE_mem/de|``, what the encoder
+  alone can make E and E_mem differ by.
+* Rule 4: ``|f_d| <= |f_c + dE_mem/de| / alpha``.
+* Rule 5: within the prediction horizon of the surface, rule 4 yields to
+  ``|f_d| <= deficit / |e_pred|``, so the deficit can be removed over the distance left.
+
+``device_rules`` switches each rule (for ablations). With ``q = 0`` and no cutoff none of this
+runs: the controller is the paper's, bit for bit.
 
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
@@ -120,8 +125,8 @@ class Passivator:
     ``force_guard_count``      samples where f_d was capped at ``max_force``
     ``switch_limit_count``     samples where a method switch's force step was limited
     ``passivation_count``      samples with f_d != 0
-    ``band_count``             violations ignored inside the energy band (device rule a)
-    ``bound_count``            samples where f_d was limited by the force bound (rule c)
+    ``band_count``             violations ignored inside the energy band (rule 3)
+    ``bound_count``            samples where f_d was limited by the force bound (rule 4)
     """
 
     __slots__ = ('dt', 'method', 'variant', 'guards', 'observer', 'memory', 'energy',
@@ -377,12 +382,12 @@ class Passivator:
         :param slope: dE_mem/de of the reference at e_pred (0 for TDPA or no revisit).
         :param e_pred: the predicted error; the surface is e = 0.
         """
-        # (a) What the encoder alone can make the comparison differ by: q |f_c - f_mem|.
+        # Rule 3: what the encoder alone can make the comparison differ by: q |f_c - f_mem|.
         band = self.encoder_resolution * abs(fc + slope)
         if self._band and abs(deficit) <= band:
             self.band_count += 1
             return 0.0
-        # (b) Below one velocity quantum the sign of the coming displacement is unknown.
+        # Rule 2: below one velocity quantum the sign of the coming displacement is unknown.
         floor = self.guards.velocity_threshold * self.dt
         if self._floor and self._dx_quantum > floor:
             floor = self._dx_quantum
@@ -390,11 +395,11 @@ class Passivator:
             self.velocity_guard_count += 1
             return 0.0
         fd = deficit / power_dt
-        # (c) A correction whose own error (|f_d| times the displacement quantum) would exceed
+        # Rule 4: a correction whose own error (|f_d| times the displacement quantum) would exceed
         # the band: at most |f_c - f_mem| / alpha.
         if self._bound:
             bound = band / self._dx_quantum
-            # (d) Except when the surface, where eq. 12 asks E >= 0, lies within the
+            # Rule 5: except when the surface, where eq. 12 asks E >= 0, lies within the
             # prediction horizon: this is the last chance to remove the deficit, over the
             # distance left to the surface.
             if (self._surface and e_pred != 0.0
