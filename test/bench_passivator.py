@@ -6,8 +6,8 @@ on the same recorded inputs, alternating in one process; best of ``--repeat``.
     .venv/bin/python test/bench_passivator.py --repeat 7
 
 The inputs are the 2000 samples a device-aware EDCC saw in the sweep's default protocol at
-3 kN/m, approach 0.05 m/s (edcc_ros.core.stability). Compare the ratios, not the times: the
-machine is shared (docs/device-aware.md, "Cost").
+3 kN/m, approach 0.05 m/s (edcc_ros.core.stability), timed in process CPU time. Compare the
+ratios, not the times: the machine is shared (docs/device-aware.md, "Cost").
 """
 
 from __future__ import annotations
@@ -64,10 +64,12 @@ def main() -> int:
     for _ in range(args.repeat):
         for name, make in makers.items():
             step = make().step
-            t0 = time.perf_counter()
+            # CPU time of this process: a shared machine deschedules it, which wall-clock
+            # time would count.
+            t0 = time.process_time()
             for a in inputs:
                 step(*a)
-            best[name] = min(best[name], (time.perf_counter() - t0) / len(inputs))
+            best[name] = min(best[name], (time.process_time() - t0) / len(inputs))
     base = best['before (frozen copy)']
     print(f'{len(inputs)} samples, best of {args.repeat}; load average '
           f'{os.getloadavg()[0]:.2f}')
