@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from edcc_ros.core.filters import VelocityEstimator
-from edcc_ros.core.memory import ErrorEnergyMemory
 from edcc_ros.core.passivation import DEVICE_RULES, Guards, Passivator
 from edcc_ros.core.plants import quantize
 from edcc_ros.core.scenarios import SCENARIOS
@@ -135,7 +134,6 @@ def test_velocity_floor_ignores_a_violation_below_one_velocity_quantum():
 def test_energy_band_ignores_violations_the_encoder_alone_can_make():
     """The band is q |f_c + dE_mem/de|: here q |1 N - 1e-4 J / q| = |1.53e-5 - 1e-4| J."""
     slope = -1e-4 / Q                                # dE_mem/de of the stored segments
-    assert ErrorEnergyMemory.slope is not None
     band = Q * abs(1.0 + slope)
     v = -2 * Q / DT                                   # two counts per sample, releasing
     e_pred_mem = 1e-4 * 3                              # e_pred = 3 counts

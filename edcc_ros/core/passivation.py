@@ -157,7 +157,7 @@ class Passivator:
         self._bound = 'force_bound' in self.device_rules
         self._surface = 'surface_horizon' in self.device_rules
         # Told the driver's filter, the controller differentiates the positions itself: the
-        # filter's lag (1 / (2 pi f_c)) would put f_d out of phase with the motion.
+        # filter's lag ((1 - alpha) / alpha samples) would put f_d out of phase with the motion.
         self._encoder_velocity = ('encoder_velocity' in self.device_rules
                                   and self.velocity_cutoff_hz > 0.0)
         # The displacement quantum of the velocity estimate over one sample: q for the
@@ -373,7 +373,6 @@ class Passivator:
             self._slot = (self._slot + 1) % delay
             self._answered = True
         return f
-
 
     def _device_aware_force(self, deficit: float, power_dt: float, slope: float,
                             fc: float, e_pred: float) -> float:
