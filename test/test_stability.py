@@ -138,3 +138,15 @@ def test_quick_sweep_as_ci_runs_it(tmp_path):
     assert resting['edcc']['stable'] and resting['edcc']['late_amplitude_counts'] <= 2.0
     assert resting['edcc']['share_at_cap'] < 0.01
     assert not resting['edcc_blind']['stable'] and resting['edcc_blind']['share_at_cap'] > 0.1
+
+
+def test_press_and_slide_balances_the_hands_work_exactly():
+    """With the set-point sliding, the human's work is in W: a passive rendering creates
+    nothing (to rounding) over 10 s, and an active wall is caught in contact."""
+    from edcc_ros.tools.stability_sweep import SLIDE
+    slide = Protocol().with_(**SLIDE)
+    passive = run_case(slide, 1000.0, 0.0, 'none', 0.0)
+    assert passive.stable and passive.steps == slide.steps
+    assert passive.worst_generated_j < 1e-7
+    active = run_case(slide, 1000.0, -5.0, 'none', 0.0)
+    assert not active.energy_ok and active.worst_generated_j > 0.0
