@@ -233,51 +233,67 @@ def test_quantized_resting_contact_is_passive_in_the_true_energy(stiffness):
         assert blind_energy.min() < -10 * p.resolution * np.max(np.abs(blind_forces))
 
 
-def _pendulum_exits(method, q, miss, rules=DEVICE_RULES):
-    """The emulator test's set-up in simulation: timed commands with d = 2 (the answer to
-    sample k acts over [k+2, k+3], or zero force if it was not answered), the acceleration
-    prediction, 2 N·m. ``miss`` is the share of samples left unanswered (seeded). Returns the
-    energy at every wall exit once the contact's last force has acted."""
-    sc, d = SCENARIOS['pendulum'], 2
-    rng = random.Random(3)
+def _pendulum_exits(method, q, unanswered, rules=DEVICE_RULES):
+    """The emulator test's set-up in simulation, every answer in time: d = 2, the acceleration
+    prediction, 2 N·m, the controller told ``unanswered``. Returns the energy at every wall
+    exit once the contact's last force has acted."""
+    sc = SCENARIOS['pendulum'].with_(command_delay=2)
     env, dev = sc.make_environment(), sc.make_device()
     pas = Passivator(sc.dt, method, guards=sc.guards, memory_resolution=sc.resolution,
-                     command_delay=d, unanswered='zero', prediction='acceleration',
+                     command_delay=2, unanswered=unanswered, prediction='acceleration',
                      max_effort=2.0, encoder_resolution=q, device_rules=rules)
-    plan, applied, energy, pos = [0.0] * d, 0.0, [], []
+    applied, energy, pos = 0.0, [], []
     for _ in range(sc.steps):
         y, v = dev.read()
-        pas.observe(y, applied)
-        plan.append(0.0 if rng.random() < miss else
-                    pas.control(y, v, env.surface, env.force(y, v)))
-        applied = -dev.write(-plan.pop(0))
+        applied = -dev.write(-pas.step(y, v, env.surface, env.force(y, v), applied))
         energy.append(pas.energy)
         pos.append(y)
     inside = np.array(pos) > sc.surface
-    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + d
-    return np.array(energy)[exits[exits < len(pos)]]
+    exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + 2
+    return np.array(energy)[exits[exits < len(pos)]], pas
 
 
-def test_pendulum_with_the_hardware_settings_stays_within_the_emulator_tests_bound(capsys):
-    """The emulator end-to-end test's passivity bound, in simulation: every exit above
-    -F q (d + 1)(d + 4) = -5.5 mJ and three quarters within one count under full effort
-    (F q = 0.31 mJ), with every answer in time and with a fifth of them missing."""
+def test_rule_5_keeps_a_deficit_from_outliving_the_contact(capsys):
+    """With rule 4 on (a host that answers every sample), TDPA's bound vanishes with f_c at
+    the surface: without rule 5 a pendulum exit is left 5.7 counts under full effort below 0;
+    with it, within a tenth of a count."""
     q = SCENARIOS['pendulum'].resolution
     count = 2.0 * q
-    without_d = tuple(r for r in DEVICE_RULES if r != 'surface_horizon')
-    rows = []
-    for miss in (0.0, 0.2):
-        for method in ('tdpa', 'edcc'):
-            blind = _pendulum_exits(method, 0.0, miss)
-            aware = _pendulum_exits(method, q, miss)
-            rows.append(f'{method} miss {miss:.0%}: blind {blind.min() * 1e3:+.4f}, aware '
-                        f'{aware.min() * 1e3:+.4f}, aware without rule 5 '
-                        f'{_pendulum_exits(method, q, miss, without_d).min() * 1e3:+.4f}')
-            assert len(aware) >= 3
-            assert aware.min() >= -count * 3 * 6
-            assert np.mean(aware >= -count) >= 0.75
+    without_5 = tuple(r for r in DEVICE_RULES if r != 'surface_horizon')
+    worst = {(m, rules): _pendulum_exits(m, q, 'hold', rules)[0].min()
+             for m in ('tdpa', 'edcc') for rules in (DEVICE_RULES, without_5)}
     with capsys.disabled():
-        print('\nworst pendulum exit [mJ]:\n  ' + '\n  '.join(rows))
+        print('\nworst pendulum exit, d = 2, every answer in time [mJ]: ' + ', '.join(
+            f'{m} {"all rules" if r == DEVICE_RULES else "without rule 5"} {e * 1e3:+.4f}'
+            for (m, r), e in worst.items()))
+    assert worst['tdpa', without_5] < -5 * count
+    assert worst['tdpa', DEVICE_RULES] > -0.1 * count
+    assert worst['edcc', DEVICE_RULES] > -0.1 * count
+
+
+def test_rule_4_is_off_on_a_host_that_may_leave_samples_unanswered():
+    q = SCENARIOS['pendulum'].resolution
+    _, timed = _pendulum_exits('edcc', q, 'zero')
+    _, held = _pendulum_exits('edcc', q, 'hold')
+    assert timed.bound_count == 0 and held.bound_count > 100
+
+
+def test_stalling_host_with_device_aware_passivation_stays_within_the_emulator_bound(capsys):
+    """core/stalls.py's model of the emulator test: timed commands (d = 2), a host that
+    stalls (3 % of samples start a stall of 1-6 samples, zero force meanwhile). Over 10 seeds,
+    every exit of the device-aware EDCC above -F q (d + 1)(d + 4) = -5.5 mJ, the bound the
+    emulator test asserts."""
+    from edcc_ros.core.stalls import simulate_stalls
+    sc = SCENARIOS['pendulum']
+    worst = {}
+    for q in (0.0, sc.resolution):
+        worst[q > 0] = min(float(simulate_stalls(sc, 'edcc', seed=s,
+                                                 encoder_resolution=q).exit_energy.min())
+                           for s in range(10))
+    with capsys.disabled():
+        print(f'\nworst exit over 10 stalling seeds [mJ]: blind {worst[False] * 1e3:+.3f}, '
+              f'device-aware {worst[True] * 1e3:+.3f}')
+    assert worst[True] >= -2.0 * sc.resolution * 3 * 6
 
 
 def test_within_the_horizon_of_the_surface_the_bound_yields_to_the_deficit():

@@ -63,7 +63,8 @@ with ``encoder_resolution = q > 0`` the controller knows its positions are multi
   driver's low-pass, 1 without one).
 * Rule 3: it acts only on violations larger than ``q |f_c + dE_mem/de|``, what the encoder
   alone can make E and E_mem differ by.
-* Rule 4: ``|f_d| <= |f_c + dE_mem/de| / alpha``.
+* Rule 4: ``|f_d| <= |f_c + dE_mem/de| / alpha``; off with ``unanswered='zero'``, where later
+  samples may go unanswered.
 * Rule 5: within the prediction horizon of the surface, rule 4 yields to
   ``|f_d| <= deficit / |e_pred|``, so the deficit can be removed over the distance left.
 
@@ -154,7 +155,10 @@ class Passivator:
         self._aware = q > 0.0
         self._band = 'energy_band' in self.device_rules
         self._floor = 'velocity_floor' in self.device_rules
-        self._bound = 'force_bound' in self.device_rules
+        # Rule 4 spreads a large correction over the following samples. A host that may
+        # leave samples unanswered (timed commands, 'zero') cannot count on them: a deficit
+        # carried into a stall reaches the surface (docs/device-aware.md, rule 4).
+        self._bound = 'force_bound' in self.device_rules and unanswered != 'zero'
         self._surface = 'surface_horizon' in self.device_rules
         # Told the driver's filter, the controller differentiates the positions itself: the
         # filter's lag ((1 - alpha) / alpha samples) would put f_d out of phase with the motion.

@@ -36,13 +36,15 @@ class StallResult:
 def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
                     stall_probability: float = 0.03, stall_length: tuple[int, int] = (1, 6),
                     seed: int = 0, steps: int = 4000, knows_limit: bool = True,
-                    prediction: str = 'acceleration') -> StallResult:
+                    prediction: str = 'acceleration',
+                    encoder_resolution: float = 0.0) -> StallResult:
     """One run of ``scenario`` on a timed-command device behind a host that stalls.
 
     :param delay: D >= 1 [samples], the device's and the passivation's ``command_delay``.
     :param knows_limit: whether the passivation predicts with the actuator limit
         (``max_effort``), as ``use_hardware`` configures it.
     :param prediction: ``'velocity'`` (eq. 8) or ``'acceleration'``.
+    :param encoder_resolution: passed to the passivation (docs/device-aware.md); 0 = blind.
     """
     if delay < 1:
         raise ValueError(f'delay must be >= 1 sample (timed commands), got {delay!r}')
@@ -59,7 +61,7 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
     pas = Passivator(scenario.dt, method, 'dissipative', scenario.guards,
                      memory_resolution=scenario.resolution, command_delay=delay,
                      unanswered='zero', max_effort=limit if knows_limit else math.inf,
-                     prediction=prediction)
+                     prediction=prediction, encoder_resolution=encoder_resolution)
     due: dict[int, float] = {}
     x = np.zeros(steps)
     work = np.zeros(steps)
