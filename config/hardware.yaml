@@ -19,6 +19,7 @@ passivation:
     max_force: 2.0              # [N·m or N] cap on f_d = device_driver's max_effort
     velocity_threshold: 0.001   # [rad/s] no f_d below it (eq. 10 divides by the velocity)
     memory_resolution: 0.00015339807878856412  # [rad] the encoder resolution below
+    encoder_resolution: 0.00015339807878856412  # [rad] the same: the device rules use it
 virtual_environment:
   ros__parameters:
     mode: realtime

@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from edcc_ros.core.plants import encoder_resolution
 from edcc_ros.core.scenarios import Scenario
 
 _HERE = Path(__file__).resolve().parent
@@ -108,6 +109,11 @@ def use_hardware(params: dict[str, dict[str, Any]], scenario: Scenario, port: st
     cap = float(pas.get('max_force', 0.0))
     limit = float(driver['max_effort'])
     pas['max_force'] = min(cap, limit) if cap > 0.0 else limit
+    # The passivation's device rules (docs/device-aware.md) use the driver's resolution and
+    # velocity filter.
+    params['passivation']['encoder_resolution'] = encoder_resolution(
+        driver['pulses_per_rev'], driver['decoding'], driver['transmission_ratio'])
+    params['passivation']['velocity_cutoff_hz'] = driver['velocity_cutoff_hz']
 
 
 def default_parameters(path: Path | None = None) -> dict[str, dict[str, Any]]:
