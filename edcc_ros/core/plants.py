@@ -14,21 +14,22 @@ ROS topic) held constant over one sample (zero-order hold) and advance by one sa
   gravity. Gravity makes it nonlinear, so it is integrated with classical RK4 at ``substeps``
   per sample (local error O(h^5), far below encoder resolution).
 
-:class:`SimulatedDevice` adds what a real device puts between the plant and the controller:
-encoder quantization, actuator saturation and the backward-difference velocity estimate.
+:class:`SimulatedDevice` (the device loop, :class:`edcc_ros.core.device.loop.DeviceLoop`,
+re-exported here for its older callers) adds what a real device puts between the plant and the
+controller: encoder quantization, actuator saturation, the backward-difference velocity
+estimate and the timing of its commands.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections import deque
 import math
 from typing import Callable
 
 import numpy as np
 
-from edcc_ros.core.filters import VelocityEstimator
-from edcc_ros.core.validation import finite, non_negative, positive, positive_or_inf
+from edcc_ros.core.device.loop import DeviceLoop, quantize as quantize, saturate as saturate
+from edcc_ros.core.validation import finite, non_negative, positive
 
 #: A hand set-point trajectory: time [s] -> (position [m or rad], velocity [m/s or rad/s]).
 SetPoint = Callable[[float], tuple[float, float]]
@@ -191,22 +192,6 @@ class PendulumPlant(Plant):
         return q
 
 
-def quantize(position: float, resolution: float) -> float:
-    """What an incremental encoder with edges at multiples of ``resolution`` reports."""
-    if resolution <= 0.0:
-        return position
-    return math.floor(position / resolution) * resolution
-
-
-def saturate(effort: float, limit: float) -> float:
-    """Clip ``effort`` to [-limit, limit]."""
-    if effort > limit:
-        return limit
-    if effort < -limit:
-        return -limit
-    return effort
-
-
 def encoder_resolution(pulses_per_rev: float, decoding: int = 4,
                        transmission: float = 1.0) -> float:
     """Joint-side resolution [rad] of a motor encoder behind a transmission."""
@@ -217,57 +202,5 @@ def encoder_resolution(pulses_per_rev: float, decoding: int = 4,
     return 2.0 * math.pi / (pulses_per_rev * decoding * transmission)
 
 
-class SimulatedDevice:
-    """A plant seen through an encoder and driven through a saturating actuator.
-
-    The velocity is the backward difference of encoder positions, exactly what the real
-    driver publishes, so the controller sees the same signal in simulation and on hardware.
-
-    :param resolution: encoder resolution [m or rad]; 0 for exact positions.
-    :param max_effort: actuator saturation [N or N·m]; inf for none.
-    :param velocity_cutoff_hz: low-pass on the velocity estimate [Hz]; 0 for none.
-    :param command_delay: samples of transport delay before a command takes effect.
-    """
-
-    def __init__(self, plant: Plant, dt: float, resolution: float = 0.0,
-                 max_effort: float = math.inf, velocity_cutoff_hz: float = 0.0,
-                 command_delay: int = 0) -> None:
-        self.plant = plant
-        self.dt = positive('dt', dt)
-        self.resolution = non_negative('resolution', resolution)
-        self.max_effort = positive_or_inf('max_effort', max_effort)
-        if command_delay < 0:
-            raise ValueError(f'command_delay must be >= 0 samples, got {command_delay!r}')
-        self.estimator = VelocityEstimator(dt, velocity_cutoff_hz)
-        self.applied_effort = 0.0
-        self.saturation_count = 0
-        # Commands in flight: the oldest is applied next (a fixed-length FIFO, no allocation).
-        self._pipeline = deque([0.0] * command_delay)
-
-    def read(self) -> tuple[float, float]:
-        """Sample the encoder: (position [m or rad], velocity estimate [m/s or rad/s])."""
-        y = quantize(self.plant.position, self.resolution)
-        if not math.isfinite(y):
-            raise FloatingPointError(f'plant state is not finite: position={y!r}')
-        return y, self.estimator.update(y)
-
-    def due(self, effort: float) -> float:
-        """The effort :meth:`write` would apply now if sent ``effort`` (no side effects)."""
-        return saturate(self._pipeline[0] if self._pipeline else effort, self.max_effort)
-
-    def write(self, effort: float) -> float:
-        """Send ``effort``; apply the command due now (saturated) for one sample and advance.
-
-        :returns: the effort actually applied over this sample.
-        """
-        if not math.isfinite(effort):
-            raise ValueError(f'effort command must be finite, got {effort!r}')
-        if self._pipeline:
-            self._pipeline.append(effort)
-            effort = self._pipeline.popleft()
-        applied = saturate(effort, self.max_effort)
-        if applied != effort:
-            self.saturation_count += 1
-        self.applied_effort = applied
-        self.plant.step(applied)
-        return applied
+#: The simulated device is the device loop (one implementation of a device's timing).
+SimulatedDevice = DeviceLoop

@@ -1,12 +1,14 @@
 """The real-time loop offline: a device with timed commands and a host that stalls.
 
 :func:`simulate_stalls` is :func:`edcc_ros.core.simulation.simulate` with the timing of the
-``device_driver`` graph (docs/device-driver.md, "Timed commands"): the answer to sample k acts
-over exactly [k+D, k+D+1]; while the host stalls it answers nothing, and the device applies
-zero over those intervals. Stalls start at random samples (probability ``stall_probability``
-per sample) and last a random number of samples in ``stall_length``. It is the model that
-showed which parts of the passivation must know about the device: its delay, its zero for an
-unanswered sample, its effort limit, and the acceleration over the horizon.
+``device_driver`` graph (docs/device-driver.md, "Timed commands"), on the device loop every
+device runs (:class:`edcc_ros.core.device.loop.DeviceLoop`, timed): the answer to sample k
+acts over exactly [k+D, k+D+1]; while the host stalls it answers nothing, and the device
+applies zero over those intervals. Stalls start at random samples (probability
+``stall_probability`` per sample) and last a random number of samples in ``stall_length``.
+It is the model that showed which parts of the passivation must know about the device: its
+delay, its zero for an unanswered sample, its effort limit, and the acceleration over the
+horizon.
 """
 
 from __future__ import annotations
@@ -17,9 +19,8 @@ import random
 
 import numpy as np
 
+from edcc_ros.core.device.loop import DeviceLoop
 from edcc_ros.core.passivation import Passivator
-from edcc_ros.core.plants import quantize, saturate
-from edcc_ros.core.filters import VelocityEstimator
 from edcc_ros.core.scenarios import Scenario
 
 
@@ -53,14 +54,13 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
         raise ValueError(f'stall_length must be 1 <= min <= max, got {stall_length!r}')
     rng = random.Random(seed)
     env = scenario.make_environment()
-    plant = scenario.make_plant()
-    est = VelocityEstimator(scenario.dt, scenario.velocity_cutoff_hz)
+    device = DeviceLoop(scenario.make_plant(), scenario.dt, scenario.resolution,
+                        scenario.max_effort, scenario.velocity_cutoff_hz, command_delay=delay)
     limit = scenario.max_effort
     pas = Passivator(scenario.dt, method, 'dissipative', scenario.guards,
                      memory_resolution=scenario.resolution, command_delay=delay,
                      unanswered='zero', max_effort=limit if knows_limit else math.inf,
                      prediction=prediction)
-    due: dict[int, float] = {}
     x = np.zeros(steps)
     work = np.zeros(steps)
     applied_prev = 0.0
@@ -68,8 +68,8 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
     unanswered = 0
     surface = env.surface
     for k in range(steps):
-        y = quantize(plant.position, scenario.resolution)
-        v = est.update(y)
+        device.tick()
+        y, v = device.read()
         x[k] = y
         pas.observe(y, applied_prev)
         if stall == 0 and rng.random() < stall_probability:
@@ -78,10 +78,8 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
             stall -= 1
             unanswered += 1
         else:
-            due[k + delay] = pas.control(y, v, surface, env.force(y, v))
-        tau = saturate(-due.pop(k, 0.0), limit)
-        plant.step(tau)
-        applied_prev = -tau
+            device.answer(-pas.control(y, v, surface, env.force(y, v)))
+        applied_prev = -device.step()
         work[k] = applied_prev
     energy = np.zeros(steps)
     energy[1:] = np.cumsum(work[:-1] * np.diff(x))

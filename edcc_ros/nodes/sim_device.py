@@ -1,7 +1,10 @@
 """``sim_device``: the core's plant models behind the topics of a real device.
 
 Publishes ``joint_states`` (encoder position, velocity estimate, effort applied over the last
-interval) and applies ``effort_command`` (docs/interfaces.md).
+interval) and applies ``effort_command`` (docs/interfaces.md). The node is an adapter: the
+device's clock, its command bookkeeping and its plant are
+:class:`edcc_ros.core.device.loop.DeviceLoop` (the spec: docs/serial-protocol.md, "Device-side
+timing"); the node maps stamps to samples, keeps the deadlines and publishes.
 
 *Lockstep* (``mode: lockstep``): sample k is published, the device waits for the command
 stamped k, applies it for one sample, then publishes k+1. If no command arrives within
@@ -34,8 +37,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from sensor_msgs.msg import JointState
 
+from edcc_ros.core.device.loop import DeviceLoop, LOCKSTEP, NEWEST, StampRing, TIMED
 from edcc_ros.core.device.protocol import TIMED_WINDOW
-from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant, SimulatedDevice
+from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant
 from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
 from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, finite_list, GraphNode, MODES,
                                    names_joint, ParameterHelper, run, sample_qos, set_stamp,
@@ -60,11 +64,7 @@ class SimDevice(GraphNode):
         self.device = self._make_device(v)
         self.joint_name: str = v['joint_name']
         self.steps = int(round(v['duration'] / self.dt)) if v['duration'] > 0 else -1
-        self.k = 0
-        self.late = 0
-        self.missing = 0
-        self.bad_commands = 0
-        self.applied = 0.0
+        self._malformed = 0
         self.diverged = False
         self._limit: float = v['divergence_limit']
         qos = sample_qos(self.mode)
@@ -76,13 +76,10 @@ class SimDevice(GraphNode):
         self._msg.position = [0.0]
         self._msg.velocity = [0.0]
         self._msg.effort = [0.0]
+        # Guards the device loop and the stamps between the executor (commands) and the
+        # real-time thread (ticks and steps).
         self._lock = threading.Lock()
-        self._latest_cmd: tuple[int, float] | None = None
-        # Timed commands: answers by the stamp of the sample they answer, and the stamps of
-        # the last D + 1 samples published (a ring; no allocation per sample).
-        self._delay: int = v['command_delay']
-        self._answers: dict[int, float] = {}
-        self._stamps = [-1] * max(self._delay, 1)
+        self._stamps = StampRing()
         self._waiting_ns = -1
         self._last_publish = 0.0
         self.create_timer(1.0, self._publish_timing)
@@ -182,7 +179,17 @@ class SimDevice(GraphNode):
         if 'resend_timeout' in changes:
             self._resend_timeout = changes['resend_timeout']
 
-    def _make_device(self, v: dict[str, Any]) -> SimulatedDevice:
+    @property
+    def k(self) -> int:
+        """Samples the plant has advanced."""
+        return self.device.steps
+
+    @property
+    def bad_commands(self) -> int:
+        """Malformed commands, and answers to samples never published."""
+        return self._malformed + self.device.bad
+
+    def _make_device(self, v: dict[str, Any]) -> DeviceLoop:
         plant: Plant
         if v['plant'] == 'linear':
             sp = None
@@ -196,28 +203,35 @@ class SimDevice(GraphNode):
             plant = PendulumPlant(self.dt, position=v['initial_position'],
                                   damping=v['damping'], **{k: v[k] for k in _PENDULUM})
         cap = v['max_effort'] if v['max_effort'] > 0 else math.inf
-        return SimulatedDevice(plant, self.dt, v['encoder_resolution'], cap,
-                               v['velocity_cutoff_hz'])
+        delay = v['command_delay']
+        timing = LOCKSTEP if self.mode == 'lockstep' else TIMED if delay else NEWEST
+        return DeviceLoop(plant, self.dt, v['encoder_resolution'], cap,
+                          v['velocity_cutoff_hz'], delay, timing)
 
     # -- sampling ----------------------------------------------------------------------
     def _sample_ns(self, k: int) -> int:
         return k * int(round(self.dt * 1e9))
 
     def _publish_sample(self) -> None:
-        """Sample the encoder for sample k and publish it (or end a diverged run)."""
+        """Begin the next sample and publish it (or end a diverged run)."""
         q = self.device.plant.position
         if not (math.isfinite(q) and abs(q) <= self._limit):
             self.get_logger().warn(f'position {q!r} beyond divergence_limit: run ended')
             self.diverged = True
             self.finished = True
             return
-        y, v = self.device.read()
+        device = self.device
+        with self._lock:
+            device.tick()
+        y, v = device.read()
         msg = self._msg
-        ns = self._sample_ns(self.k) if self.mode == 'lockstep' else time.time_ns()
+        ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
         set_stamp(msg.header.stamp, ns)
         msg.position[0] = y
         msg.velocity[0] = v
-        msg.effort[0] = self.applied
+        msg.effort[0] = device.applied
+        with self._lock:
+            self._stamps.record(device.index, ns)
         self._waiting_ns = ns
         self._pub.publish(msg)
         self._last_publish = time.monotonic()
@@ -231,7 +245,7 @@ class SimDevice(GraphNode):
     def _valid_command(self, msg: JointState) -> float | None:
         if (len(msg.effort) != 1 or not finite_list(msg.effort)
                 or (msg.name and not names_joint(msg.name, self.joint_name))):
-            self.bad_commands += 1
+            self._malformed += 1
             self.get_logger().warn('dropping malformed effort_command', throttle_duration_sec=1.0)
             return None
         return float(msg.effort[0])
@@ -247,28 +261,24 @@ class SimDevice(GraphNode):
             if i < len(self._latency):
                 self._latency[i] = arrival - ns
                 self._latency_n = i + 1
-            with self._lock:
-                self._latest_cmd = (ns, effort)
-                if self._delay:
-                    answers = self._answers
-                    answers[ns] = effort
-                    if len(answers) > 64:           # answers to samples long gone
-                        del answers[min(answers)]
-            return
-        if ns != self._waiting_ns or self.finished:
-            if not self.finished and ns > self._waiting_ns:
-                self.bad_commands += 1
-                self.get_logger().warn('command for an unknown sample dropped',
-                                       throttle_duration_sec=1.0)
-            return  # a duplicate answer to a resent sample: already applied
-        if self._advance(effort):
+        device = self.device
+        with self._lock:
+            if self.finished:
+                return
+            bad = device.bad
+            acts = device.answer(effort, self._stamps.index_of(ns))
+        if device.bad != bad:
+            self.get_logger().warn('command for an unknown sample dropped',
+                                   throttle_duration_sec=1.0)
+        # Lockstep: the answer to the sample waiting (not a duplicate to a resent one).
+        if acts and self.mode == 'lockstep' and self._advance():
             self._publish_sample()
 
-    def _advance(self, effort: float) -> bool:
-        """Apply ``effort`` for one sample; False once the run's duration is reached."""
-        self.applied = self.device.write(effort)
-        self.k += 1
-        if self.steps >= 0 and self.k >= self.steps:
+    def _advance(self) -> bool:
+        """Step the plant over the interval begun; False once the run's duration is reached."""
+        with self._lock:
+            self.device.step()
+        if self.steps >= 0 and self.device.steps >= self.steps:
             self.finished = True
             return False
         return True
@@ -279,60 +289,20 @@ class SimDevice(GraphNode):
         wake = self._wake
         n_wake = 0
         next_tick = time.monotonic_ns()
-        waiting = -1
         connected = False
-        timed = self._delay
-        stamps = self._stamps
-        answers = self._answers
-        published = 0
-        due = 0.0
         try:
             while not self.finished:
-                if not connected:
+                if connected:
+                    # The interval begun at the last tick ends now, under its command.
+                    if not self._advance():
+                        break
+                else:
                     # Hold the plant until the loop is closed: the first command arrived.
                     with self._lock:
-                        connected = self._latest_cmd is not None
-                    waiting = -1
-                if waiting >= 0:
-                    if timed:
-                        effort = due
-                    else:
-                        with self._lock:
-                            cmd = self._latest_cmd
-                        if cmd is None:
-                            self.missing += 1
-                            effort = 0.0  # nothing ever arrived: the actuator stays off
-                        else:
-                            if cmd[0] != waiting:
-                                self.late += 1  # the answer to this sample missed its deadline
-                            effort = cmd[1]  # the latest command received by the deadline
-                    if not self._advance(effort):
-                        break
-                if timed:
-                    # Sample j is about to be published: [j, j+1] gets the answer to sample
-                    # j - D if it is here now, else zero. stamps[j % D] still holds j - D's.
-                    slot = published % timed
-                    due = 0.0
-                    if connected:
-                        due_ns = stamps[slot]
-                        with self._lock:
-                            answer = answers.pop(due_ns, None)
-                            while answers:       # drop those that came too late
-                                oldest = min(answers)
-                                if oldest >= due_ns:
-                                    break
-                                del answers[oldest]
-                        if answer is None:
-                            self.late += 1
-                        else:
-                            due = answer
+                        connected = self.device.received > 0
                 self._publish_sample()
-                if timed:
-                    stamps[slot] = self._waiting_ns
-                    published += 1
                 if self.finished:
                     break
-                waiting = self._waiting_ns
                 next_tick += period_ns
                 delay = next_tick - time.monotonic_ns()
                 if delay > 0:
@@ -356,11 +326,17 @@ class SimDevice(GraphNode):
     # -- reporting ---------------------------------------------------------------------
     def timing(self, final: bool = False) -> dict[str, int | float]:
         """Counters; at the end (``final``) also the command arrival latency quantiles."""
+        d = self.device
+        timed = d.timing == TIMED
+        # late_commands: intervals their own answer did not act on (with timed commands,
+        # those that got zero); late_answers: timed answers that came after their interval.
         t: dict[str, int | float] = {
-            'finished': int(self.finished), 'samples': self.k, 'late_commands': self.late,
-            'missing_commands': self.missing, 'bad_commands': self.bad_commands,
-            'saturation': self.device.saturation_count, 'diverged': int(self.diverged),
-            'latency_count': self._latency_n}
+            'finished': int(self.finished), 'samples': d.steps,
+            'late_commands': d.unanswered if timed else d.late,
+            'missing_commands': 0 if timed else d.unanswered,
+            'late_answers': d.late if timed else 0, 'superseded_commands': d.superseded,
+            'bad_commands': self.bad_commands, 'saturation': d.saturation_count,
+            'diverged': int(self.diverged), 'latency_count': self._latency_n}
         if final and self._latency_n:
             lat = self._latency[:self._latency_n] * 1e-3
             for name, q in (('p50', 50.0), ('p99', 99.0), ('p999', 99.9), ('max', 100.0)):

@@ -4,9 +4,9 @@ It runs one of the core's plant models (default: the Section IV pendulum, 1024 p
 behind 10:1) in real time, so ``device_driver`` with ``port`` set to the emulator's port
 cannot tell it from a microcontroller on USB serial. It implements the whole device side of
 docs/serial-protocol.md: handshake, sampling at the period agreed, held and timed commands
-(a timed command acts over exactly the interval it names, or never; in timed mode an interval
-without one gets zero), and its own watchdog (no command for ``watchdog_ms`` zeroes the
-motor).
+on the device loop every device runs (:class:`edcc_ros.core.device.loop.DeviceLoop`: a timed
+command acts over exactly the interval it names, or never; in timed mode an interval without
+one gets zero), and its own watchdog (no command for ``watchdog_ms`` zeroes the motor).
 
 Usage::
 
@@ -35,12 +35,13 @@ import tty
 from typing import Sequence, TextIO
 
 from edcc_ros.core.device.conversion import conversion_for, JointConversion
+from edcc_ros.core.device.loop import DeviceLoop, TIMED
 from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_command,
                                            decode_hello, DEVICE_RECEIVES, encode_hello,
                                            encode_sample, FrameDecoder, GOODBYE, HELLO, Hello,
                                            PROTOCOL_VERSION, Sample, samples_ahead,
                                            STATUS_ENABLED, STATUS_LATE, STATUS_MISSED,
-                                           STATUS_RX_ERROR, STATUS_WATCHDOG, TIMED_WINDOW)
+                                           STATUS_RX_ERROR, STATUS_WATCHDOG)
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
 from edcc_ros.realtime import apply_realtime_priority
@@ -96,9 +97,6 @@ class DeviceEmulator:
         self.sample_counts = array('q')
         self.sample_applied = array('i')
         self.watchdog_trips = 0
-        #: Timed mode: intervals without a command due (zero applied), and commands too late.
-        self.missed = 0
-        self.late = 0
         self.handshakes = 0
         self.tick = 0
         self._lock = threading.Lock()
@@ -109,21 +107,32 @@ class DeviceEmulator:
         self._streaming = False
         self._watchdog_s = default_watchdog_ms * 1e-3
         self._enable = False
-        self._command = 0
         self._last_cmd_seq = 0
         self._last_cmd_time = 0.0
-        self._applied = 0
         self._tripped = False
-        self._timed = False
-        self._pending: dict[int, int] = {}     # apply_at -> command (0 if sent disabled)
+        # The device's timing, in wire units (COMMAND counts): held and timed commands.
+        self.loop = DeviceLoop(plant, self.period_us * 1e-6, timing=TIMED,
+                               actuator=self._effort)
         self._missed_flag = False
         self._late_flag = False
-        self._seq = 0
         self._rx_errors_seen = 0
         self._t0 = time.monotonic()
         self._next_tick = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    @property
+    def missed(self) -> int:
+        """Timed mode: intervals without a command due (zero applied)."""
+        return self.loop.unanswered
+
+    @property
+    def late(self) -> int:
+        """Timed commands that came after their sample (dropped)."""
+        return self.loop.late
+
+    def _effort(self, command: float) -> float:
+        return self.conversion.effort(command / COMMAND_FULL_SCALE)
 
     # -- the port --------------------------------------------------------------------------
     def open_port(self) -> str:
@@ -221,12 +230,9 @@ class DeviceEmulator:
     def _stop_streaming(self) -> None:
         self._streaming = False
         self._enable = False
-        self._command = 0
-        self._timed = False
-        self._pending.clear()
         # A new session starts from a zeroed motor: its first SAMPLE must not report the
         # previous session's command, nor its flags.
-        self._applied = 0
+        self.loop.reset()
         self._missed_flag = self._late_flag = False
 
     def _handle(self, frame_type: int, payload: bytes, now: float) -> None:
@@ -243,7 +249,6 @@ class DeviceEmulator:
             self._watchdog_s = wd * 1e-3
             self._stop_streaming()
             self._streaming = True
-            self._seq = 0
             self._last_cmd_time = now
             self._tripped = False
             self._next_tick = now + self.period_us * 1e-6
@@ -251,22 +256,16 @@ class DeviceEmulator:
             cmd = decode_command(payload)
             value = cmd.command if cmd.enable else 0
             late = False
+            loop = self.loop
             if cmd.timed:
-                # self._seq is the next sample's: the earliest a command can still act at.
-                ahead = samples_ahead(cmd.apply_at, self._seq)
-                if 0 <= ahead < TIMED_WINDOW:
-                    self._pending[cmd.apply_at] = value
-                    self._timed = True
-                else:
-                    late = True
-                    self.late += 1
-                    self._late_flag = True
+                # From wire seq (mod 2^16) to the loop's sample index.
+                late = not loop.timed(value, loop.next_sample + samples_ahead(
+                    cmd.apply_at, loop.next_sample & 0xFFFF))
+                self._late_flag |= late
             else:
                 # An untimed command (zero, disable, a host without timing) overrides any
                 # timed ones still waiting: a stop must act at the next sample.
-                self._timed = False
-                self._pending.clear()
-                self._command = value
+                loop.hold(value)
             with self._lock:
                 self.records.append(CommandRecord(self.tick, now, cmd.seq, cmd.enable,
                                                   cmd.command, cmd.apply_at if cmd.timed
@@ -298,29 +297,22 @@ class DeviceEmulator:
         if self._late_flag:
             status |= STATUS_LATE
             self._late_flag = False
+        loop = self.loop
         counts = self.conversion.counts(self.plant.position)
+        applied = int(loop.applied)
         if not self.hold:
             self.sample_counts.append(counts)
-            self.sample_applied.append(self._applied)
+            self.sample_applied.append(applied)
         self._write(encode_sample(Sample(
-            self._seq, int((now - self._t0) * 1e6), counts, self._applied, status,
+            loop.next_sample & 0xFFFF, int((now - self._t0) * 1e6), counts, applied, status,
             self._last_cmd_seq)))
-        if self._timed:
-            due = self._pending.pop(self._seq, None)
-            if due is None:
-                due = 0
-                if self._enable and not self._tripped:
-                    self.missed += 1
-                    self._missed_flag = True
-        else:
-            due = self._command
-        held = due if (self._enable and not self._tripped) else 0
-        if not self.hold:
-            self.plant.step(self.conversion.effort(held / COMMAND_FULL_SCALE))
-        self._applied = held
-        self._seq = (self._seq + 1) & 0xFFFF
+        # This tick begins the next interval, and the plant moves over it at once.
+        loop.enabled = self._enable and not self._tripped
+        unanswered = loop.unanswered
+        loop.tick()
+        self._missed_flag = loop.unanswered != unanswered
+        loop.step(move=not self.hold)
         self.tick += 1
-
 
 def device_energy(emulator: DeviceEmulator) -> tuple[list[float], list[float]]:
     """(positions, energy) per sample from the device's own record: the energy absorbed by
