@@ -2,12 +2,14 @@
 // (written for a Teensy 4.x: USB CDC serial, hardware quadrature via the Encoder library,
 // PWM + direction pin to a motor amplifier).
 //
-// *** UNTESTED ON HARDWARE. *** It mirrors edcc_ros/tools/device_emulator.py, which is tested
-// against the driver; check every pin, sign and scale on the bench with the motor unloaded,
-// and keep a hardware emergency stop within reach.
+// *** UNTESTED ON HARDWARE. *** It follows the spec the emulator and sim_device run, whose one
+// implementation (edcc_ros/core/device/loop.py, DeviceLoop) is tested against the driver;
+// check every pin, sign and scale on the bench with the motor unloaded, and keep a hardware
+// emergency stop within reach.
 //
-// Protocol: docs/serial-protocol.md. Frames: A5 5A TYPE LEN PAYLOAD CRC16(LE), CRC-16/
-// CCITT-FALSE over TYPE LEN PAYLOAD, all fields little-endian.
+// Protocol: docs/serial-protocol.md; what acts over each interval: its "Device-side timing".
+// Frames: A5 5A TYPE LEN PAYLOAD CRC16(LE), CRC-16/CCITT-FALSE over TYPE LEN PAYLOAD, all
+// fields little-endian.
 
 #include <Encoder.h>
 
@@ -38,7 +40,7 @@ uint32_t last_cmd_us = 0, next_tick_us = 0;
 
 // Timed commands waiting for their tick, indexed by apply_at % 8: the window is 8 consecutive
 // seqs, so two commands in it never share a slot, and a newer one for the same apply_at
-// replaces the older as the protocol asks.
+// replaces (supersedes) the older as the protocol asks.
 struct Pending { bool valid; uint16_t apply_at; int16_t value; };
 Pending pending[TIMED_WINDOW];
 
@@ -111,7 +113,7 @@ void handle(uint8_t type, const uint8_t *p) {
         pending[apply_at % TIMED_WINDOW] = {true, apply_at, value};
         timed = true;
       } else {
-        late = true;   // its tick has passed: dropped, never applied late
+        late = true;   // its tick has passed (or beyond the window): dropped, never applied
       }
     } else {
       // A held command (zero, disable, a host without timing) must act at the next tick,
@@ -154,6 +156,21 @@ void parse() {
   }
 }
 
+// The command over the interval this tick begins (spec: "The command for [j, j+1]").
+int16_t decide() {
+  if (!timed) return command;   // held mode: the last held command (0 from the HELLO on)
+  // Timed mode: only the command computed for this interval may act over it; without one,
+  // zero does no work, where holding the previous force could.
+  Pending &slot = pending[sample_seq % TIMED_WINDOW];
+  if (slot.valid && slot.apply_at == sample_seq) {
+    slot.valid = false;
+    return slot.value;
+  }
+  missed = enabled && !tripped;   // unanswered: reported in the SAMPLE that ends it
+  return 0;
+}
+
+// Spec order: send SAMPLE j, decide [j, j+1], drive it until the next tick.
 void tick(uint32_t now) {
   if (!tripped && now - last_cmd_us > (uint32_t)watchdog_ms * 1000) tripped = true;
   bool fault = digitalRead(PIN_FAULT) == LOW;
@@ -170,19 +187,7 @@ void tick(uint32_t now) {
   s[12] = status;
   put16(s + 13, last_cmd_seq);
   send_frame(SAMPLE, s, 15);
-  int16_t due = command;
-  if (timed) {
-    // Timed mode: only the command computed for this interval may act over it; without one,
-    // zero does no work, where holding the previous force could.
-    Pending &slot = pending[sample_seq % TIMED_WINDOW];
-    if (slot.valid && slot.apply_at == sample_seq) {
-      due = slot.value;
-      slot.valid = false;
-    } else {
-      due = 0;
-      missed = enabled && !tripped;   // reported in the SAMPLE that ends this interval
-    }
-  }
+  int16_t due = decide();
   applied = (enabled && !tripped && !fault) ? due : 0;   // held until the next tick
   drive(applied);
   sample_seq++;
