@@ -12,10 +12,11 @@ from dataclasses import dataclass, field, replace
 import math
 from typing import Mapping
 
+from edcc_ros.core.device.loop import DeviceLoop
 from edcc_ros.core.environments import Environment, make_environment
 from edcc_ros.core.passivation import Guards
 from edcc_ros.core.plants import (encoder_resolution, LinearPlant, PendulumPlant, Plant,
-                                  SetPoint, SimulatedDevice)
+                                  SetPoint)
 
 PLANTS = ('linear', 'pendulum')
 
@@ -67,9 +68,10 @@ class Scenario:
             return PendulumPlant(self.dt, **self.plant_params)  # type: ignore[arg-type]
         raise ValueError(f'unknown plant {self.plant!r}; expected one of {", ".join(PLANTS)}')
 
-    def make_device(self) -> SimulatedDevice:
-        return SimulatedDevice(self.make_plant(), self.dt, self.resolution, self.max_effort,
-                               self.velocity_cutoff_hz, self.command_delay)
+    def make_device(self) -> DeviceLoop:
+        """The scenario's device in lockstep (timed commands with its ``command_delay``)."""
+        return DeviceLoop(self.make_plant(), self.dt, self.resolution, self.max_effort,
+                          self.velocity_cutoff_hz, self.command_delay)
 
 
 def _sine_setpoint(center: float, amplitude: float, frequency: float) -> SetPoint:

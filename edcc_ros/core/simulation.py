@@ -7,6 +7,10 @@ One sample k of the loop, in the order the ROS graph also uses:
 3. the passivation observes E[k] with the force applied over [k-1, k], and returns f[k];
 4. the device applies tau[k] = -f[k] (saturated) and advances one sample.
 
+The device is the device loop every device runs (:class:`edcc_ros.core.device.loop.DeviceLoop`):
+in lockstep, or with the scenario's ``command_delay`` D as timed commands, f[k] acting over
+[k+D, k+D+1].
+
 The ROS nodes run exactly these calls on exactly these floats, so a lockstep run through the
 graph reproduces :func:`simulate` to rounding.
 """
