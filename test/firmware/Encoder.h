@@ -1,0 +1,7 @@
+// The quadrature encoder library, stubbed: the tests check timing, not counts.
+#pragma once
+#include <cstdint>
+struct Encoder {
+  Encoder(int, int) {}
+  int32_t read() { return 0; }
+};
