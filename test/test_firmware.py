@@ -95,10 +95,10 @@ def run_sketch(events, tmp_path):
     if gxx is None:
         pytest.skip('no g++ on this machine: the sketch cannot be built')
     exe = tmp_path / 'edcc_device'
-    subprocess.run([gxx, '-std=c++17', '-O1', '-Wall', '-Werror', '-I', str(ROOT / 'test' / 'firmware'),
-                    '-I', str(ROOT / 'firmware' / 'edcc_device'),
-                    str(ROOT / 'test' / 'firmware' / 'harness.cpp'), '-o', str(exe)],
-                   check=True, capture_output=True, text=True)
+    stubs = ROOT / 'test' / 'firmware'
+    subprocess.run([gxx, '-std=c++17', '-O1', '-Wall', '-Werror', '-I', str(stubs),
+                    '-I', str(ROOT / 'firmware' / 'edcc_device'), str(stubs / 'harness.cpp'),
+                    '-o', str(exe)], check=True, capture_output=True, text=True)
     script = ''.join(f'{us} {data.hex() or "-"}\n' for us, data in events)
     out = subprocess.run([str(exe)], input=script, check=True, capture_output=True, text=True)
     return frames(bytes.fromhex(out.stdout.strip()))
