@@ -12,8 +12,9 @@ has moved under the command held over it. The owner calls, per sample,
 1. :meth:`DeviceLoop.tick`: sample j begins; the command for [j, j+1] is decided now if the
    timing decides it at the start (``timed``);
 2. :meth:`DeviceLoop.read`: encoder position and velocity estimate of sample j;
-3. :meth:`DeviceLoop.step`: [j, j+1] is over; the plant is integrated exactly under the
-   command applied over it (saturated), which it returns.
+3. :meth:`DeviceLoop.step`: [j, j+1] is over; the plant is integrated under the command
+   applied over it (saturated), which it returns: by the plant's own step, exact for the
+   linear plant, RK4 for the pendulum.
 
 Commands arrive between these calls (from another thread, under the owner's lock):
 :meth:`answer` (the answer to a sample), :meth:`timed` (act over the interval of sample
@@ -22,8 +23,7 @@ Commands arrive between these calls (from another thread, under the owner's lock
 Timings (``timing``):
 
 * ``lockstep``: the device waits for the answer to sample j and applies it over [j, j+1].
-  An answer to a sample not taken yet is *bad*; one to an older sample is a duplicate and is
-  ignored.
+  An answer to an older sample is a duplicate and is ignored.
 * ``newest``: real time, the simulated device's idealisation: at the end of [j, j+1] the
   newest answer received is applied over it. If it answers an older sample the interval is
   *late* (one more sample of delay); before any answer it gets zero (*unanswered*). An answer
@@ -37,8 +37,10 @@ Timings (``timing``):
   leaves timed mode, drops every timed command still waiting and acts from the next tick.
   :meth:`answer` sends the timed command for [j+D, j+D+1] with ``command_delay`` D.
 
-With ``enabled`` False the device applies zero and counts no interval unanswered (an
-amplifier disabled, a watchdog tripped). Nothing here allocates per sample.
+In every timing an answer to a sample not taken yet is *bad* and dropped. With ``enabled``
+False the device applies zero and counts no interval unanswered (an amplifier disabled, a
+watchdog tripped). No container is allocated per sample: timed commands wait in a fixed ring
+of slots.
 """
 
 from __future__ import annotations
