@@ -80,7 +80,6 @@ class SimDevice(GraphNode):
         # real-time thread (ticks and steps).
         self._lock = threading.Lock()
         self._stamps = StampRing()
-        self._waiting_ns = -1
         self._last_publish = 0.0
         self.create_timer(1.0, self._publish_timing)
         self._thread: threading.Thread | None = None
@@ -232,7 +231,6 @@ class SimDevice(GraphNode):
         msg.effort[0] = device.applied
         with self._lock:
             self._stamps.record(device.index, ns)
-        self._waiting_ns = ns
         self._pub.publish(msg)
         self._last_publish = time.monotonic()
 
