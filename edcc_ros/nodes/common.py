@@ -21,6 +21,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 # Re-exported: the nodes' run() and the tools use them from here.
 from edcc_ros.realtime import apply_realtime_priority, realtime_priority  # noqa: F401
+from edcc_ros import transport
 
 MODES = ('lockstep', 'realtime')
 
@@ -36,6 +37,17 @@ REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
 OBSERVER_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                           history=HistoryPolicy.KEEP_LAST, depth=1000,
                           durability=DurabilityPolicy.VOLATILE)
+#: What a lockstep publisher offers: KEEP_ALL, so a reliable KEEP_ALL observer in another
+#: process (the recorder) paces an in-process loop instead of losing samples.
+LOCKSTEP_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                    history=HistoryPolicy.KEEP_ALL, depth=1000,
+                                    durability=DurabilityPolicy.VOLATILE)
+#: What a real-time publisher offers: reliable with 1 s of history at 4 kHz. The loop's
+#: best-effort readers still get best effort (newest first, nothing retransmitted to them);
+#: a reliable observer gets every sample unless it falls 4096 behind, and never blocks it.
+REALTIME_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                    history=HistoryPolicy.KEEP_LAST, depth=4096,
+                                    durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST, depth=10)
 
@@ -82,6 +94,14 @@ def stamp_ns(stamp: Time) -> int:
 
 def set_stamp(stamp: Time, ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
+def copy_stamp(dst: Time, src: Time) -> None:
+    """Copy a stamp by value. ``dst = src`` would make ``dst`` the same object as a field of
+    the received message, which an in-process publisher changes in place at its next sample
+    (docs/inprocess.md)."""
+    dst.sec = src.sec
+    dst.nanosec = src.nanosec
 
 
 def names_joint(names: Sequence[str], joint: str) -> bool:
@@ -157,9 +177,42 @@ class ParameterHelper:
 
 
 class GraphNode(Node):
-    """Base of the edcc_ros nodes: ``finished`` ends the run, ``on_shutdown`` makes it safe."""
+    """Base of the edcc_ros nodes: ``finished`` ends the run, ``on_shutdown`` makes it safe.
+
+    Its publishers and subscriptions go through the in-process transport
+    (:mod:`edcc_ros.transport`, docs/inprocess.md): a message to a node of the same process is
+    a direct call, and the node cannot tell.
+    """
 
     finished = False
+
+    def create_publisher(self, msg_type: Any, topic: str, qos_profile: QoSProfile | int,
+                         **kwargs: Any) -> Any:
+        # The sample streams: what a publisher offers so that observers can lose nothing.
+        if qos_profile is LOCKSTEP_QOS:
+            qos_profile = LOCKSTEP_PUBLISHER_QOS
+        elif qos_profile is REALTIME_QOS:
+            qos_profile = REALTIME_PUBLISHER_QOS
+        kwargs.setdefault('publisher_class', transport.InProcessPublisher)
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        if isinstance(pub, transport.InProcessPublisher):
+            transport.attach(self, pub, topic)
+        return pub
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                            qos_profile: QoSProfile | int, **kwargs: Any) -> Any:
+        if kwargs.get('raw'):
+            # Serialized messages come from DDS only (the recorder's way of taking them).
+            return super().create_subscription(msg_type, topic, callback, qos_profile,
+                                               **kwargs)
+        return transport.subscribe(
+            self, msg_type, topic, callback,
+            lambda: super(GraphNode, self).create_subscription(msg_type, topic, callback,
+                                                               qos_profile, **kwargs))
+
+    def destroy_node(self) -> None:
+        transport.detach(self)
+        super().destroy_node()
 
     def on_shutdown(self) -> None:
         """Called once before the node is destroyed (publish a last zero command, close files)."""
@@ -202,6 +255,7 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
 
     def _handler(signum: int, frame: object) -> None:
         stop.set()
+        transport.interrupt()
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
     nodes: list[GraphNode] = []
@@ -217,10 +271,13 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:
-        for n in nodes:
-            try:
+        # Every node's on_shutdown before any is destroyed: a device thread may still be
+        # delivering to its in-process peers until its own on_shutdown stops it.
+        try:
+            for n in nodes:
                 n.on_shutdown()
-            finally:
+        finally:
+            for n in nodes:
                 n.destroy_node()
-        rclpy.try_shutdown()
+            rclpy.try_shutdown()
     return code

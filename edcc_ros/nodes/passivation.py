@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
                                       VARIANTS)
 from edcc_ros.core.records import STATE_FIELDS
-from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
+from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
                                    observer_qos, ParameterHelper, run, sample_qos,
                                    stamp_ns)
 
@@ -201,11 +201,11 @@ class PassivationNode(GraphNode):
             self.get_logger().info(f'switched to {pas.method} ({pas.variant}) at sample '
                                    f'stamp {ns} ns')
         cmd = self._cmd
-        cmd.header.stamp = js.header.stamp
+        copy_stamp(cmd.header.stamp, js.header.stamp)
         cmd.effort[0] = -f
         self._cmd_pub.publish(cmd)
         st = self._state
-        st.header.stamp = js.header.stamp
+        copy_stamp(st.header.stamp, js.header.stamp)
         p = st.position
         p[0] = pas.energy
         p[1] = pas.reference_energy

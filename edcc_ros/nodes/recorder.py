@@ -441,8 +441,12 @@ class Recorder(GraphNode):
         else:
             reliable = mode == 'reliable'
         durable = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+        # A reliable topic is taken KEEP_ALL: if this node falls behind, the publisher's
+        # history holds what it has not yet taken (a lockstep publisher waits for it), so a
+        # sample is lost only when a real-time publisher's history overflows.
         qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=self._params['queue_depth'],
+            history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
+            depth=self._params['queue_depth'],
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
                         else DurabilityPolicy.VOLATILE))

@@ -15,7 +15,7 @@ from typing import Any
 from sensor_msgs.msg import JointState
 
 from edcc_ros.core.environments import make_environment, REGISTRY
-from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
+from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
                                    ParameterHelper, run, sample_qos)
 
 
@@ -76,7 +76,7 @@ class VirtualEnvironment(GraphNode):
             self.dropped += 1
             return
         out = self._msg
-        out.header.stamp = msg.header.stamp
+        copy_stamp(out.header.stamp, msg.header.stamp)
         out.position[0] = env.surface
         out.effort[0] = -fc
         self._pub.publish(out)

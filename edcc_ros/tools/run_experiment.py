@@ -44,10 +44,12 @@ class Collector:
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
         from diagnostic_msgs.msg import DiagnosticArray
-        from edcc_ros.nodes.common import DIAGNOSTICS_QOS, observer_qos, stamp_ns
+        from edcc_ros.nodes.common import DIAGNOSTICS_QOS, GraphNode, observer_qos, stamp_ns
 
         self._rclpy = rclpy
-        self.node = Node('experiment_collector')
+        # A graph node: with --composed it hears the loop in-process (every sample, by a
+        # direct call), else over DDS like any observer.
+        self.node: Node = GraphNode('experiment_collector')
         self.joint_states: list[tuple[int, float, float, float]] = []
         self.states: list[tuple[int, list[float]]] = []
         #: time.monotonic_ns() at each state's arrival: the loop's rate, without start-up.
@@ -170,12 +172,13 @@ def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
     The recorder subscribes to a topic only once it sees a publisher, so it joins
     joint_states after the device is up; the device's own ``wait_for_subscribers`` covers it.
     """
+    from edcc_ros.transport import count_subscribers
     while time.monotonic() < deadline:
         crashed = [n for n, p in procs.items() if p.poll() is not None]
         if crashed:
             raise RuntimeError(f'node(s) {crashed} exited during start-up; see their logs')
-        if (node.count_subscribers('passivation/state') >= observers
-                and node.count_subscribers('joint_states') >= 3
+        if (count_subscribers(node, 'passivation/state') >= observers
+                and count_subscribers(node, 'joint_states') >= 3
                 and node.count_publishers('effort_command') >= 1):
             return
         executor.spin_once(timeout_sec=0.02)

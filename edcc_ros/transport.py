@@ -1,0 +1,283 @@
+"""In-process transport: nodes of one process hand messages to each other by a direct call.
+
+The design follows rclcpp's intra-process manager (rclcpp/experimental/
+intra_process_manager.hpp), reduced to what a Python graph needs (docs/inprocess.md):
+
+- One :class:`Registry` per rclpy context maps each *resolved* topic name (namespaces and
+  remapping applied) to the in-process publishers and subscriptions of it.
+- :class:`InProcessPublisher` is the publisher class of every :class:`GraphNode`. Its
+  ``publish`` first calls the callback of every in-process subscription of the topic, in the
+  publishing thread: no serialization, no DDS, no executor wake-up. The message is also
+  published on DDS for subscribers in other processes, but only once every in-process
+  delivery the publish caused has returned (so after a command has reached the device): the
+  message is serialized at ``publish`` (a snapshot, so the publisher may reuse its object)
+  and the bytes are written when the outermost ``publish`` of this thread is done.
+- A subscription of a topic that has an in-process publisher has no DDS reader, so it never
+  gets a message twice. One created before that publisher loses its DDS reader when the
+  publisher appears. Raw (serialized) subscriptions always stay on DDS.
+- A publish made from within an in-process delivery (the environment answering a joint
+  state, the device publishing the next lockstep sample on a command) is queued and
+  delivered once the current delivery has returned: breadth first, in publish order, so the
+  stack stays flat however long a lockstep run is, and every receiver of a message has seen
+  it before its publisher can reuse the object.
+
+``EDCC_ROS_INPROCESS=0`` turns it off (every message goes through DDS, as before).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+import os
+import threading
+from typing import Any, Callable
+
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.publisher import Publisher
+from rclpy.serialization import serialize_message
+
+#: Environment variable: ``0`` turns the in-process transport off for this process.
+ENV = 'EDCC_ROS_INPROCESS'
+#: Serialized messages a lockstep cycle may hold for DDS before they are written.
+EGRESS_BATCH = 64
+
+
+def enabled() -> bool:
+    """Whether this process uses the in-process transport (``EDCC_ROS_INPROCESS``)."""
+    value = os.environ.get(ENV, '1')
+    if value not in ('0', '1'):
+        raise ValueError(f'{ENV} must be 0 or 1, got {value!r}')
+    return value == '1'
+
+
+class _Topic:
+    """The in-process endpoints of one resolved topic name."""
+
+    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers')
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.publishers: list[InProcessPublisher] = []
+        self.subscriptions: list[InProcessSubscription] = []
+        #: the callback of every connected subscription; replaced, never mutated, so
+        #: a publish iterates it without a lock.
+        self.receivers: tuple[Callable[[Any], None], ...] = ()
+
+
+class InProcessSubscription:
+    """A subscription as the registry knows it: its callback and, while it needs one, its
+    DDS reader."""
+
+    __slots__ = ('node', 'msg_type', 'callback', 'dds', 'topic', 'received')
+
+    def __init__(self, node: Any, msg_type: Any, callback: Callable[[Any], None],
+                 dds: Any, topic: str) -> None:
+        self.node = node
+        self.msg_type = msg_type
+        self.callback = callback
+        self.dds = dds
+        self.topic = topic
+        #: messages delivered in-process
+        self.received = 0
+
+
+class Registry:
+    """The in-process endpoints of one rclpy context."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.topics: dict[str, _Topic] = {}
+
+    def _topic(self, name: str) -> _Topic:
+        t = self.topics.get(name)
+        if t is None:
+            t = self.topics[name] = _Topic(name)
+        return t
+
+    @staticmethod
+    def _connect(t: _Topic) -> list[InProcessSubscription]:
+        """Recompute the receivers of ``t``; return the subscriptions whose DDS reader must go
+        (an in-process publisher of their type now feeds them)."""
+        types = {p.msg_type for p in t.publishers}
+        connected = [s for s in t.subscriptions if s.msg_type in types]
+        t.receivers = tuple(_counting(s) for s in connected)
+        return [s for s in connected if s.dds is not None]
+
+    def add_publisher(self, pub: 'InProcessPublisher', name: str) -> list[InProcessSubscription]:
+        with self._lock:
+            t = self._topic(name)
+            t.publishers.append(pub)
+            pub._topic = t
+            return self._connect(t)
+
+    def add_subscription(self, sub: InProcessSubscription) -> bool:
+        """Register ``sub``; True if an in-process publisher feeds it (no DDS reader needed)."""
+        with self._lock:
+            t = self._topic(sub.topic)
+            t.subscriptions.append(sub)
+            self._connect(t)
+            return any(p.msg_type is sub.msg_type for p in t.publishers)
+
+    def remove_node(self, node: Any) -> None:
+        """Forget every endpoint of ``node`` (it is being destroyed)."""
+        with self._lock:
+            for t in self.topics.values():
+                t.publishers = [p for p in t.publishers if p._node is not node]
+                t.subscriptions = [s for s in t.subscriptions if s.node is not node]
+                self._connect(t)
+
+    def counts(self) -> dict[str, dict[str, int]]:
+        """Per topic: in-process publishers, subscriptions and messages delivered."""
+        with self._lock:
+            return {name: {'publishers': len(t.publishers),
+                           'subscriptions': len(t.subscriptions),
+                           'delivered': sum(s.received for s in t.subscriptions)}
+                    for name, t in self.topics.items() if t.publishers or t.subscriptions}
+
+
+def _counting(sub: InProcessSubscription) -> Callable[[Any], None]:
+    callback = sub.callback
+
+    def deliver(msg: Any) -> None:
+        sub.received += 1
+        callback(msg)
+    return deliver
+
+
+_registries: dict[int, tuple[Any, Registry]] = {}
+_registries_lock = threading.Lock()
+
+
+def registry(context: Any) -> Registry:
+    """The registry of ``context`` (created on first use)."""
+    with _registries_lock:
+        entry = _registries.get(id(context))
+        if entry is None or entry[0] is not context:
+            entry = _registries[id(context)] = (context, Registry())
+        return entry[1]
+
+
+class _Thread(threading.local):
+    """What one thread's publishes have in flight."""
+
+    def __init__(self) -> None:
+        #: whether this thread is delivering (a publish now is queued behind it)
+        self.active = False
+        #: deliveries published from within a delivery: (receivers, message)
+        self.queue: deque[tuple[tuple[Callable[[Any], None], ...], Any]] = deque()
+        #: DDS writes waiting for the in-process deliveries to finish: (publisher, bytes)
+        self.egress: list[tuple[InProcessPublisher, bytes]] = []
+
+
+_thread = _Thread()
+_interrupted = threading.Event()
+
+
+def interrupt() -> None:
+    """Stop delivering queued messages (SIGINT/SIGTERM: a lockstep cycle must end)."""
+    _interrupted.set()
+
+
+class InProcessPublisher(Publisher):
+    """An rclpy publisher that delivers to in-process subscriptions first (module docstring).
+
+    Created by :meth:`edcc_ros.nodes.common.GraphNode.create_publisher`; the node does not
+    see a difference.
+    """
+
+    _topic: _Topic | None = None
+    _node: Any = None
+
+    def publish(self, msg: Any) -> None:
+        topic = self._topic
+        receivers = topic.receivers if topic is not None else ()
+        if not receivers or isinstance(msg, bytes):
+            self._write(msg)
+            return
+        assert topic is not None
+        th = _thread
+        if super().get_subscription_count():
+            # A snapshot for the DDS subscribers, taken before anyone can change ``msg``.
+            th.egress.append((self, serialize_message(msg)))
+        if th.active:
+            # Published from within a delivery: delivered after it, breadth first (a
+            # lockstep cycle stays flat, and no receiver sees a message change under it).
+            th.queue.append((receivers, msg))
+            return
+        th.active = True
+        try:
+            for callback in receivers:
+                callback(msg)
+            queue = th.queue
+            while queue and not _interrupted.is_set():
+                receivers, msg = queue.popleft()
+                for callback in receivers:
+                    callback(msg)
+                if len(th.egress) >= EGRESS_BATCH:
+                    _flush(th)
+            queue.clear()
+        finally:
+            th.active = False
+            _flush(th)
+
+    def get_subscription_count(self) -> int:
+        """Matched subscriptions: on DDS (other processes) and in this process."""
+        topic = self._topic
+        return super().get_subscription_count() + (len(topic.receivers) if topic else 0)
+
+    def _write(self, msg: Any) -> None:
+        """Publish on DDS; a KEEP_ALL writer whose reader is full blocks, then fails with a
+        timeout: try again until the reader takes or the process is interrupted."""
+        while True:
+            try:
+                super().publish(msg)
+                return
+            except RCLError:
+                if _interrupted.is_set() or self._node is None or \
+                        not self._node.context.ok():
+                    return
+
+
+def _flush(th: _Thread) -> None:
+    egress = th.egress
+    if egress:
+        th.egress = []
+        for pub, raw in egress:
+            pub._write(raw)
+
+
+def attach(node: Any, pub: InProcessPublisher, topic: str) -> None:
+    """Register a publisher of ``node`` created on ``topic`` (not yet resolved)."""
+    pub._node = node
+    if not enabled():
+        return
+    for sub in registry(node.context).add_publisher(pub, node.resolve_topic_name(topic)):
+        dds, sub.dds = sub.dds, None
+        sub.node.destroy_subscription(dds)
+
+
+def subscribe(node: Any, msg_type: Any, topic: str, callback: Callable[[Any], None],
+              create_dds: Callable[[], Any]) -> InProcessSubscription:
+    """Register a subscription of ``node``; it gets a DDS reader (``create_dds()``) only
+    while no in-process publisher feeds it."""
+    name = node.resolve_topic_name(topic) if enabled() else topic
+    sub = InProcessSubscription(node, msg_type, callback, None, name)
+    if not enabled() or not registry(node.context).add_subscription(sub):
+        sub.dds = create_dds()
+    return sub
+
+
+def count_subscribers(node: Any, topic: str) -> int:
+    """Subscribers of ``topic`` on the graph, with this process's in-process ones, which have
+    no DDS reader while an in-process publisher feeds them (the graph does not list them)."""
+    name = node.resolve_topic_name(topic)
+    local = 0
+    if enabled():
+        t = registry(node.context).topics.get(name)
+        local = sum(1 for s in t.subscriptions if s.dds is None) if t else 0
+    return int(node.count_subscribers(name)) + local
+
+
+def detach(node: Any) -> None:
+    """Forget the endpoints of ``node`` before it is destroyed."""
+    if enabled():
+        registry(node.context).remove_node(node)
