@@ -27,6 +27,7 @@ intra_process_manager.hpp), reduced to what a Python graph needs (docs/inprocess
 from __future__ import annotations
 
 from collections import deque
+from queue import SimpleQueue
 import os
 import threading
 from typing import Any, Callable
@@ -237,10 +238,33 @@ class InProcessPublisher(Publisher):
                     return
 
 
+#: ``EDCC_ROS_EGRESS``: ``inline`` writes the DDS copies in the publishing thread once its
+#: in-process deliveries are done; ``thread`` hands them to a writer thread of their own.
+EGRESS = os.environ.get('EDCC_ROS_EGRESS', 'inline')
+if EGRESS not in ('inline', 'thread'):
+    raise ValueError(f'EDCC_ROS_EGRESS must be inline or thread, got {EGRESS!r}')
+_egress_queue: 'SimpleQueue[list[tuple[InProcessPublisher, bytes]]]' = SimpleQueue()
+_egress_thread: threading.Thread | None = None
+
+
+def _egress_writer() -> None:
+    while True:
+        for pub, raw in _egress_queue.get():
+            pub._write(raw)
+
+
 def _flush(th: _Thread) -> None:
+    global _egress_thread
     egress = th.egress
     if egress:
         th.egress = []
+        if EGRESS == 'thread':
+            if _egress_thread is None:
+                _egress_thread = threading.Thread(target=_egress_writer, daemon=True,
+                                                  name='edcc_egress')
+                _egress_thread.start()
+            _egress_queue.put(egress)
+            return
         for pub, raw in egress:
             pub._write(raw)
 

@@ -10,6 +10,7 @@ import threading
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -61,6 +62,9 @@ def observer_qos(mode: str) -> QoSProfile:
     """QoS for a subscriber that must see every sample without slowing the loop."""
     return LOCKSTEP_QOS if mode == 'lockstep' else OBSERVER_QOS
 
+
+#: How long a node being destroyed waits for reliable observers to acknowledge its samples.
+ACK_TIMEOUT_S = 2.0
 
 #: Executors a process may spin its nodes on; chosen per process with ``EDCC_ROS_EXECUTOR``.
 EXECUTORS = ('single', 'events')
@@ -212,6 +216,14 @@ class GraphNode(Node):
 
     def destroy_node(self) -> None:
         transport.detach(self)
+        # A reliable observer (the recorder) may not have every sample yet: its publisher's
+        # history has them until it acknowledges, so wait for that (bounded) before it goes.
+        for pub in list(self.publishers):
+            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                try:
+                    pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+                except Exception:  # noqa: BLE001 - a context already shut down: nothing to wait
+                    break
         super().destroy_node()
 
     def on_shutdown(self) -> None:

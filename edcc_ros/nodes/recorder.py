@@ -318,8 +318,9 @@ class Recorder(GraphNode):
             return
         self.closed = True
         if self._writer is not None:
-            # What had reached this process when the run ended belongs in the bag too.
-            self._drain(self._writer, self._params['queue_depth'])
+            # What had reached this process when the run ended belongs in the bag too (a
+            # KEEP_ALL reader may hold more than queue_depth).
+            self._drain(self._writer, 1 << 30)
         self._raw.clear()
         for sub in list(self.subscriptions):
             self.destroy_subscription(sub)

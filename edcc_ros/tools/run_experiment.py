@@ -1,9 +1,12 @@
 """Run the edcc_ros graph on a scenario and write ``metrics.json`` from what the nodes published.
 
 Each node runs in its own process (as ``ros2 launch`` would), or all in one process on one
-executor with ``--composed``. An in-process collector subscribes to ``joint_states`` and
-``passivation/state``; the metrics are computed from those messages alone. The ``recorder``
-(its own process) writes every topic into ``DIR/bag`` unless ``--no-bag``.
+executor with ``--composed``, or ``--group``\ ed (nodes of one process talk in-process,
+docs/inprocess.md). The ``recorder`` (its own process) writes every topic into ``DIR/bag``
+unless ``--no-bag``, and the metrics are computed from that bag; without one, from a collector
+in this process (lossless with ``--composed``, where it hears the loop in-process).
+``metrics.json`` says which (``record_source``) and how many samples the record lacks
+(``lost_samples``).
 
 Start-up order: recorder, environment and passivation first; the device last, once the
 runner sees the observers subscribed, so that sample 0 reaches everyone the first time.
@@ -346,39 +349,101 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                and time.monotonic() < drain_until and not hardware):
             executor.spin_once(timeout_sec=0.02)
     finally:
-        for p in procs.values():
+        # The loop first, the recorder last: a loop node waits (bounded) until the recorder
+        # has acknowledged its samples before it goes (GraphNode.destroy_node), and the
+        # recorder takes all it holds before it closes the bag.
+        for n in composed:
+            n.on_shutdown()
+        for n in composed:
+            executor.remove_node(n)
+            n.destroy_node()
+        order = [n for n in procs if n not in ('emulator', 'recorder')] + [
+            n for n in ('emulator', 'recorder') if n in procs]
+        for name in order:
+            p = procs[name]
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-        for name, p in procs.items():
             try:
-                # The recorder may still be writing what it has queued.
-                p.wait(timeout=30.0 if name == 'recorder' else 5.0)
+                p.wait(timeout=30.0 if name == 'recorder' else 10.0)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-        for n in composed:
-            n.on_shutdown()
-            executor.remove_node(n)
-            n.destroy_node()
         collector.node.destroy_node()
         rclpy.try_shutdown()
-    record = build_record(collector.joint_states, collector.states)
+    cpu = {name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
+                  if cpu_last else math.nan) for name in pids}
+    return write_metrics(out, args, collector, wall_time_s=time.monotonic() - t0,
+                         cpu_percent=cpu)
+
+
+def complete_record(out: Path, args: argparse.Namespace, collector: Any) -> tuple[Any, str]:
+    """The record the metrics are computed from, and where it came from.
+
+    The bag when one was recorded (the recorder takes the reliable copies of every sample,
+    docs/inprocess.md); else, with ``--composed``, the collector, which then heard the loop
+    in-process (every sample, by a direct call); else the collector over DDS, which may have
+    gaps in real time (:func:`record_gaps` counts them).
+    """
+    bag = out / 'bag'
+    if not args.no_bag and (bag / 'metadata.yaml').is_file():
+        from edcc_ros.tools.analyze_bag import read_bag
+        try:
+            return read_bag(bag).record, 'bag'
+        except ValueError as exc:
+            print(f'warning: {exc}; metrics from the collector', file=sys.stderr)
+    source = 'inprocess' if args.composed else 'collector'
+    return build_record(collector.joint_states, collector.states), source
+
+
+def record_gaps(record: Any, args: argparse.Namespace, timing: dict[str, str],
+                dt: float) -> int:
+    """Samples the device produced in closed loop that the record lacks.
+
+    sim_device counts its samples (``timing``): lockstep publishes ``samples`` joint states,
+    real time one more (the last, after the last step). With a device driver the stamps are
+    the host's reception times, so a step of more than 1.5 periods counts as lost samples.
+    """
+    import numpy as np
+    if args.device == 'sim' and 'samples' in timing:
+        expected = int(timing['samples']) + (1 if args.mode == 'realtime' else 0)
+        return max(0, expected - int(record.steps))
+    if record.steps < 2:
+        return 0
+    steps = np.diff(record.stamp_ns) / (dt * 1e9)
+    return int(np.sum(np.round(steps[steps > 1.5]) - 1))
+
+
+def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
+                  wall_time_s: float = math.nan, cpu_percent: dict[str, float] | None = None,
+                  interrupted: bool = False) -> dict[str, Any]:
+    """Write ``metrics.json`` and ``record.npz`` of the run in ``out``; return the document.
+
+    Called at the end of a run, and by an interrupted one (``interrupted``) with what it has.
+    """
+    from edcc_ros.nodes.common import executor_kind
+    from edcc_ros.transport import enabled as inprocess_enabled
+    record, source = complete_record(out, args, collector)
     scenario = get_scenario(args.scenario)
     metrics = record.metrics(scenario.surface, scenario.divergence_limit)
-    metrics['wall_time_s'] = time.monotonic() - t0
+    lost = record_gaps(record, args, collector.timing, scenario.dt)
+    metrics['record_source'] = source
+    metrics['lost_samples'] = lost
+    # The observer integrates across a gap with the force of its last sample: say so.
+    metrics['energy_across_gap'] = lost > 0
+    metrics['interrupted'] = interrupted
+    metrics['wall_time_s'] = wall_time_s
     metrics['mode'] = args.mode
     metrics['samples_published'] = len(collector.joint_states)
     metrics['states_received'] = len(collector.states)
     metrics['timing'] = collector.timing
-    if hardware:
+    if args.device != 'sim':
         metrics['driver'] = collector.driver
     if not args.no_bag:
         metrics['bag'] = str(out / 'bag')
     metrics['steps_per_s'] = collector.steps_per_s()
-    metrics['cpu_percent'] = {
-        name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
-               if cpu_last else math.nan) for name in pids}
+    metrics['cpu_percent'] = cpu_percent or {}
     metrics['executor'] = executor_kind()
+    metrics['inprocess'] = inprocess_enabled()
     metrics['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')

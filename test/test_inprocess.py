@@ -1,0 +1,154 @@
+"""The in-process transport (edcc_ros/transport.py, docs/inprocess.md).
+
+Unit tests of its semantics with nodes in this process, then the graph on it: lockstep equal
+to the offline core, and a recorder in another process that gets every message, in order.
+"""
+
+import re
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader
+from sensor_msgs.msg import JointState
+
+from edcc_ros.nodes.common import GraphNode, LOCKSTEP_QOS, REALTIME_QOS, stamp_ns
+from edcc_ros import transport
+from graph_helpers import run_experiment
+from test_graph_lockstep import assert_matches_core
+
+LOOP = 'sim_device,virtual_environment,passivation'
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    ctx.try_shutdown()
+
+
+def _msg(k):
+    m = JointState(name=['joint'], position=[float(k)])
+    m.header.stamp.nanosec = k
+    return m
+
+
+def test_delivery_is_a_direct_call_breadth_first_and_never_twice(context):
+    a = GraphNode('a', context=context)
+    b = GraphNode('b', context=context)
+    log = []
+    # b relays every message of `in` to `out` from within its callback (a nested publish).
+    relay = b.create_publisher(JointState, 'out', LOCKSTEP_QOS)
+
+    def on_in(m):
+        log.append(('b:in', m.header.stamp.nanosec))
+        relay.publish(m)
+        log.append(('b:in done', m.header.stamp.nanosec))
+    b.create_subscription(JointState, 'in', on_in, LOCKSTEP_QOS)
+    a.create_subscription(JointState, 'out',
+                          lambda m: log.append(('a:out', m.header.stamp.nanosec)), LOCKSTEP_QOS)
+    pub = a.create_publisher(JointState, 'in', LOCKSTEP_QOS)
+    assert pub.get_subscription_count() == 1
+    pub.publish(_msg(1))
+    # Delivered before publish returned; the relayed one after b's callback returned.
+    assert log == [('b:in', 1), ('b:in done', 1), ('a:out', 1)]
+    # Nothing comes again over DDS: in-process subscriptions have no DDS reader.
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(a)
+    executor.add_node(b)
+    for _ in range(20):
+        executor.spin_once(timeout_sec=0.01)
+    assert log == [('b:in', 1), ('b:in done', 1), ('a:out', 1)]
+    executor.shutdown()
+    a.destroy_node()
+    b.destroy_node()
+
+
+def test_a_subscription_made_before_its_publisher_loses_its_dds_reader(context):
+    a = GraphNode('a', context=context)
+    got = []
+    a.create_subscription(JointState, 'x', lambda m: got.append(m), REALTIME_QOS)
+    assert len(list(a.subscriptions)) == 1
+    pub = GraphNode('b', context=context).create_publisher(JointState, 'x', REALTIME_QOS)
+    assert len(list(a.subscriptions)) == 0
+    msg = _msg(7)
+    pub.publish(msg)
+    assert got == [msg] and got[0] is msg        # the same object: no copy, no CDR
+
+
+def test_names_are_matched_resolved_and_raw_subscriptions_stay_on_dds(context):
+    # A remapped, namespaced subscriber hears the publisher of the name it resolves to.
+    sub_node = GraphNode('s', namespace='/robot', context=context,
+                         cli_args=['--ros-args', '-r', 'cmd:=/elsewhere/cmd'])
+    got, other = [], []
+    sub_node.create_subscription(JointState, 'cmd', got.append, LOCKSTEP_QOS)
+    sub_node.create_subscription(JointState, 'state', other.append, LOCKSTEP_QOS)
+    raw = sub_node.create_subscription(JointState, 'cmd', lambda *a: None, LOCKSTEP_QOS,
+                                       raw=True)
+    pub_node = GraphNode('p', context=context)
+    pub_node.create_publisher(JointState, '/elsewhere/cmd', LOCKSTEP_QOS).publish(_msg(3))
+    pub_node.create_publisher(JointState, 'state', LOCKSTEP_QOS).publish(_msg(4))
+    assert [m.header.stamp.nanosec for m in got] == [3]
+    assert other == []                               # /state is not /robot/state
+    assert raw in list(sub_node.subscriptions)       # the raw one kept its DDS reader
+    assert transport.count_subscribers(pub_node, '/elsewhere/cmd') >= 1
+
+
+@pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
+def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_everything(
+        tmp_path, method):
+    metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', method,
+                             '--composed')
+    assert metrics['inprocess'] is True and metrics['record_source'] == 'bag'
+    assert_matches_core(tmp_path, metrics, 'wall_18k', method)
+    # The recorder, another process, got every message the loop delivered in-process, in
+    # order: one per sample on each stream (and the last zero command at shutdown).
+    stamps = {}
+    with Reader(tmp_path / 'bag') as reader:
+        for conn, _, raw in reader.messages():
+            if conn.msgtype == 'sensor_msgs/msg/JointState':
+                msg = deserialize_message(raw, JointState)
+                stamps.setdefault(conn.topic, []).append(stamp_ns(msg.header.stamp))
+    steps = [k * 1_000_000 for k in range(1000)]
+    for topic in ('/joint_states', '/environment/effort', '/passivation/state'):
+        assert stamps[topic] == steps, topic
+    assert stamps['/effort_command'][:1000] == steps
+
+
+@pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
+def test_grouped_lockstep_on_the_transport_equals_the_core(tmp_path, method):
+    metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', method,
+                             '--group', LOOP)
+    assert metrics['record_source'] == 'bag' and metrics['lost_samples'] == 0
+    assert_matches_core(tmp_path, metrics, 'wall_18k', method)
+
+
+def test_the_bag_of_a_1_khz_real_time_in_process_run_has_every_device_sample(tmp_path):
+    metrics = run_experiment(tmp_path, '--scenario', 'prolonged', '--method', 'edcc',
+                             '--mode', 'realtime', '--duration', '2', '--group', LOOP,
+                             timeout=180.0)
+    samples = int(metrics['timing']['samples'])
+    assert samples == 2000
+    topics = {}
+    with Reader(tmp_path / 'bag') as reader:
+        for conn, _, raw in reader.messages():
+            if conn.msgtype == 'sensor_msgs/msg/JointState':
+                msg = deserialize_message(raw, JointState)
+                topics.setdefault(conn.topic, []).append(stamp_ns(msg.header.stamp))
+    states = topics['/passivation/state']
+    # Joint states of the closed loop: every sample from the first the passivation answered
+    # to the last (the device publishes samples + 1 of them), each once, in order.
+    closed = [s for s in topics['/joint_states'] if s >= states[0]]
+    assert len(closed) == samples + 1 and closed == sorted(set(closed))
+    log = (tmp_path / 'sim_device+virtual_environment+passivation.log').read_text()
+    answered = int(re.search(r'answered (\d+)', log).group(1))
+    # Every answer the passivation gave is in the bag: its state and its command.
+    assert len(states) == answered and states == sorted(set(states))
+    assert set(states) <= set(topics['/effort_command'])
+    assert set(states) <= set(closed)
+    assert metrics['record_source'] == 'bag' and metrics['lost_samples'] == 0
+    assert metrics['energy_across_gap'] is False
+    assert metrics['steps'] == answered and np.isfinite(metrics['min_energy_j'])
