@@ -12,6 +12,7 @@ EXECUTABLES = {
     'virtual_environment': 'edcc_ros.nodes.virtual_environment:main',
     'passivation': 'edcc_ros.nodes.passivation:main',
     'device_driver': 'edcc_ros.nodes.device_driver:main',
+    'compose': 'edcc_ros.nodes.compose:main',
     'device_emulator': 'edcc_ros.tools.device_emulator:main',
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
     'run_experiment': 'edcc_ros.tools.run_experiment:main',

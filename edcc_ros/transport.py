@@ -40,6 +40,8 @@ from rclpy.serialization import serialize_message
 ENV = 'EDCC_ROS_INPROCESS'
 #: Serialized messages a lockstep cycle may hold for DDS before they are written.
 EGRESS_BATCH = 64
+#: Serialized copies remembered per topic to recognise them when they come back over DDS.
+RECENT = 1024
 
 
 def enabled() -> bool:
@@ -53,7 +55,7 @@ def enabled() -> bool:
 class _Topic:
     """The in-process endpoints of one resolved topic name."""
 
-    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers')
+    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers', 'recent')
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -62,21 +64,27 @@ class _Topic:
         #: the callback of every connected subscription; replaced, never mutated, so
         #: a publish iterates it without a lock.
         self.receivers: tuple[Callable[[Any], None], ...] = ()
+        #: the serialized copies this process wrote lately, newest last: how a DDS reader of
+        #: an in-process subscription (there only while another process publishes the topic
+        #: too) recognises them and drops them, so nothing arrives twice
+        self.recent: dict[bytes, None] = {}
 
 
 class InProcessSubscription:
     """A subscription as the registry knows it: its callback and, while it needs one, its
     DDS reader."""
 
-    __slots__ = ('node', 'msg_type', 'callback', 'dds', 'topic', 'received')
+    __slots__ = ('node', 'msg_type', 'callback', 'dds', 'topic', 'received', 'make_dds')
 
     def __init__(self, node: Any, msg_type: Any, callback: Callable[[Any], None],
-                 dds: Any, topic: str) -> None:
+                 dds: Any, topic: str, make_dds: Callable[..., Any]) -> None:
         self.node = node
         self.msg_type = msg_type
         self.callback = callback
         self.dds = dds
         self.topic = topic
+        #: ``make_dds()`` creates its DDS reader; ``make_dds(raw_callback)`` a raw one
+        self.make_dds = make_dds
         #: messages delivered in-process
         self.received = 0
 
@@ -198,7 +206,12 @@ class InProcessPublisher(Publisher):
         th = _thread
         if super().get_subscription_count():
             # A snapshot for the DDS subscribers, taken before anyone can change ``msg``.
-            th.egress.append((self, serialize_message(msg)))
+            raw = serialize_message(msg)
+            th.egress.append((self, raw))
+            recent = topic.recent
+            recent[raw] = None
+            if len(recent) > RECENT:
+                del recent[next(iter(recent))]
         if th.active:
             # Published from within a delivery: delivered after it, breadth first (a
             # lockstep cycle stays flat, and no receiver sees a message change under it).
@@ -280,14 +293,40 @@ def attach(node: Any, pub: InProcessPublisher, topic: str) -> None:
 
 
 def subscribe(node: Any, msg_type: Any, topic: str, callback: Callable[[Any], None],
-              create_dds: Callable[[], Any]) -> InProcessSubscription:
-    """Register a subscription of ``node``; it gets a DDS reader (``create_dds()``) only
-    while no in-process publisher feeds it."""
+              make_dds: Callable[..., Any]) -> InProcessSubscription:
+    """Register a subscription of ``node``; it gets a DDS reader (``make_dds()``) only
+    while no in-process publisher feeds it (see :func:`refresh` for the exception)."""
     name = node.resolve_topic_name(topic) if enabled() else topic
-    sub = InProcessSubscription(node, msg_type, callback, None, name)
+    sub = InProcessSubscription(node, msg_type, callback, None, name, make_dds)
     if not enabled() or not registry(node.context).add_subscription(sub):
-        sub.dds = create_dds()
+        sub.dds = make_dds()
     return sub
+
+
+def refresh(node: Any) -> None:
+    """Give an in-process subscription of ``node`` a DDS reader while the topic also has a
+    publisher in another process (or a plain rclpy one here): the graph lists more writers
+    than this process's in-process publishers. The reader is raw and drops the copies this
+    process wrote itself, so each message arrives once. Runs on a timer of the node."""
+    if not enabled():
+        return
+    reg = registry(node.context)
+    for t in list(reg.topics.values()):
+        for sub in t.subscriptions:
+            if sub.node is not node or sub.dds is not None or not t.publishers:
+                continue
+            if node.count_publishers(t.name) > len(t.publishers):
+                sub.dds = sub.make_dds(_filtered(t, sub))
+
+
+def _filtered(t: _Topic, sub: InProcessSubscription) -> Callable[[bytes, Any], None]:
+    from rclpy.serialization import deserialize_message
+    recent, msg_type, callback = t.recent, sub.msg_type, sub.callback
+
+    def on_raw(raw: bytes, info: Any = None) -> None:
+        if raw not in recent:
+            callback(deserialize_message(raw, msg_type))
+    return on_raw
 
 
 def count_subscribers(node: Any, topic: str) -> int:

@@ -5,6 +5,7 @@ to the offline core, and a recorder in another process that gets every message, 
 """
 
 import re
+import time
 
 import numpy as np
 import pytest
@@ -152,3 +153,32 @@ def test_the_bag_of_a_1_khz_real_time_in_process_run_has_every_device_sample(tmp
     assert metrics['record_source'] == 'bag' and metrics['lost_samples'] == 0
     assert metrics['energy_across_gap'] is False
     assert metrics['steps'] == answered and np.isfinite(metrics['min_energy_j'])
+
+
+def test_a_second_publisher_outside_the_transport_is_heard_and_nothing_twice(context):
+    sub_node = GraphNode('s', context=context)
+    got = []
+    sub_node.create_subscription(JointState, 'x', lambda m: got.append(m.header.stamp.nanosec),
+                                 LOCKSTEP_QOS)
+    inproc = GraphNode('p', context=context).create_publisher(JointState, 'x', LOCKSTEP_QOS)
+    plain_node = rclpy.create_node('plain', context=context)   # a plain rclpy node: DDS only
+    plain = plain_node.create_publisher(JointState, 'x', LOCKSTEP_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(sub_node)
+    executor.add_node(plain_node)
+    deadline = time.monotonic() + 10
+    # The node's transport timer sees the second writer and gives the subscription a reader.
+    while plain.get_subscription_count() < 1 or inproc.get_subscription_count() < 2:
+        assert time.monotonic() < deadline, 'no DDS reader for the second publisher'
+        executor.spin_once(timeout_sec=0.05)
+    inproc.publish(_msg(1))
+    assert got == [1]                                  # in-process, at once
+    plain.publish(_msg(2))
+    inproc.publish(_msg(3))
+    while len(got) < 3 and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    end = time.monotonic() + 0.5                       # the DDS copies of 1 and 3 come back too
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    assert sorted(got) == [1, 2, 3], got
+    executor.shutdown()

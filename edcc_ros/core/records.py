@@ -44,6 +44,9 @@ class RunRecord:
     state: dict[str, np.ndarray]
     unmatched_joint_states: int = 0
     unmatched_states: int = 0
+    #: of ``unmatched_joint_states``, those before the first sample with a state (in real
+    #: time: the samples of a held device, before the loop closed)
+    leading_joint_states: int = 0
     parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
@@ -112,5 +115,7 @@ def build_record(joint_states: Iterable[tuple[int, float, float, float]],
         nxt = js.get(common[i + 1])
         if nxt is not None and math.isfinite(nxt[2]):
             applied[i] = -nxt[2]
+    leading = sum(1 for s in js if s < common[0]) if n else len(js)
     return RunRecord(stamps, position, velocity, applied, state,
-                     unmatched_joint_states=len(js) - n, unmatched_states=len(st) - n)
+                     unmatched_joint_states=len(js) - n, unmatched_states=len(st) - n,
+                     leading_joint_states=leading)

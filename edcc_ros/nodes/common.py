@@ -209,10 +209,17 @@ class GraphNode(Node):
             # Serialized messages come from DDS only (the recorder's way of taking them).
             return super().create_subscription(msg_type, topic, callback, qos_profile,
                                                **kwargs)
-        return transport.subscribe(
-            self, msg_type, topic, callback,
-            lambda: super(GraphNode, self).create_subscription(msg_type, topic, callback,
-                                                               qos_profile, **kwargs))
+        if getattr(self, '_transport_timer', None) is None and transport.enabled():
+            # Whether a topic fed in-process also has a publisher elsewhere (rarely changes).
+            self._transport_timer = self.create_timer(0.5, lambda: transport.refresh(self))
+
+        def make_dds(raw_callback: Callable[..., None] | None = None) -> Any:
+            if raw_callback is None:
+                return super(GraphNode, self).create_subscription(
+                    msg_type, topic, callback, qos_profile, **kwargs)
+            return super(GraphNode, self).create_subscription(
+                msg_type, topic, raw_callback, qos_profile, raw=True, **kwargs)
+        return transport.subscribe(self, msg_type, topic, callback, make_dds)
 
     def destroy_node(self) -> None:
         transport.detach(self)

@@ -397,16 +397,20 @@ def complete_record(out: Path, args: argparse.Namespace, collector: Any) -> tupl
 
 def record_gaps(record: Any, args: argparse.Namespace, timing: dict[str, str],
                 dt: float) -> int:
-    """Samples the device produced in closed loop that the record lacks.
+    """Closed-loop samples the device produced that the record's joint states lack.
 
     sim_device counts its samples (``timing``): lockstep publishes ``samples`` joint states,
-    real time one more (the last, after the last step). With a device driver the stamps are
-    the host's reception times, so a step of more than 1.5 periods counts as lost samples.
+    real time one more (the last, after the last step); the record holds those it has from the
+    first answered sample on (with a state or, if the passivation did not answer one, without).
+    With a device driver the stamps are the host's reception times, so a step of more than
+    1.5 periods between recorded samples counts as lost samples.
     """
     import numpy as np
     if args.device == 'sim' and 'samples' in timing:
         expected = int(timing['samples']) + (1 if args.mode == 'realtime' else 0)
-        return max(0, expected - int(record.steps))
+        recorded = (int(record.steps) + int(record.unmatched_joint_states)
+                    - int(record.leading_joint_states))
+        return max(0, expected - recorded)
     if record.steps < 2:
         return 0
     steps = np.diff(record.stamp_ns) / (dt * 1e9)
@@ -428,6 +432,9 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
     lost = record_gaps(record, args, collector.timing, scenario.dt)
     metrics['record_source'] = source
     metrics['lost_samples'] = lost
+    # Samples the device produced in closed loop that the passivation did not answer in time.
+    metrics['unanswered_samples'] = int(record.unmatched_joint_states
+                                        - record.leading_joint_states)
     # The observer integrates across a gap with the force of its last sample: say so.
     metrics['energy_across_gap'] = lost > 0
     metrics['interrupted'] = interrupted
