@@ -1,4 +1,4 @@
-"""bench_loop --smoke writes every field of issue 5, each finite (figures are not checked)."""
+"""bench_loop --smoke writes every field of issues 5 and 11, each finite (figures are not checked)."""
 
 import json
 import math
@@ -8,7 +8,7 @@ import sys
 from graph_helpers import ROOT
 
 TOP = ('ring_floor_steps_per_s', 'lockstep_steps_per_s', 'lockstep_ratio_to_floor',
-       'composed_steps_per_s')
+       'composed_steps_per_s', 'inprocess_lockstep_steps_per_s', 'inprocess_ratio_to_floor')
 MACHINE = ('cores', 'python', 'rclpy', 'rmw', 'executor')
 
 
@@ -19,7 +19,7 @@ def _finite(x):
 def test_bench_loop_smoke_writes_every_field_finite(tmp_path):
     out = tmp_path / 'bench.json'
     proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'bench_loop'), '--out',
-                           str(out), '--smoke'], capture_output=True, text=True, timeout=150)
+                           str(out), '--smoke'], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'Traceback' not in proc.stderr, proc.stderr
     doc = json.loads(out.read_text())
@@ -39,6 +39,24 @@ def test_bench_loop_smoke_writes_every_field_finite(tmp_path):
         assert {'sim_device', 'virtual_environment', 'passivation', 'runner'} <= set(
             rt['cpu_percent']), rt['cpu_percent']
         assert all(_finite(v) and v >= 0 for v in rt['cpu_percent'].values()), rt
+    # Issue 11: the loop in one process on the in-process transport, recorder running.
+    assert doc['inprocess_lockstep']['record_source'] == 'bag'
+    assert doc['inprocess_lockstep']['lost_samples'] == 0
+    runs = {f'inprocess {k}': v for k, v in doc['realtime_inprocess'].items()}
+    assert set(doc['realtime_inprocess']) == {'1000hz', '4000hz'}
+    runs['per_node_timed'] = doc['per_node_timed']
+    for name, rt in runs.items():
+        assert _finite(rt['late_ratio']) and 0 <= rt['late_ratio'] <= 1, name
+        for q in ('p50', 'p99', 'p999', 'max'):
+            assert _finite(rt['latency_us'][q]) and rt['latency_us'][q] > 0, (name, q)
+        # Closed-loop joint states in the bag / samples + 1; with timed commands up to D more
+        # are published before the device counts its first step.
+        assert _finite(rt['recorded_ratio']) and 0 < rt['recorded_ratio'] <= 1 + 3 / rt[
+            'samples'], name
+        assert 'recorder' in rt['cpu_percent'] and 'runner' in rt['cpu_percent'], name
+        assert all(_finite(v) and v >= 0 for v in rt['cpu_percent'].values()), (name, rt)
+    assert 'sim_device+virtual_environment+passivation' in runs['inprocess 1000hz'][
+        'cpu_percent']
     for method in ('edcc', 'tdpa', 'none'):
         assert _finite(doc['core_step_us'][method]) and doc['core_step_us'][method] > 0
     mem = doc['edcc_memory']
@@ -46,6 +64,9 @@ def test_bench_loop_smoke_writes_every_field_finite(tmp_path):
     assert mem['entries'] <= min(mem['capacity'], mem['bound_entries'])
     # The targets are evaluated (not asserted: a smoke run's figures mean nothing).
     assert {'late_ratio_1khz', 'late_ratio_2khz', 'lockstep_steps_per_s',
-            'lockstep_ratio_to_floor', 'composed_steps_per_s', 'core_step_us_edcc'} <= set(
+            'lockstep_ratio_to_floor', 'composed_steps_per_s', 'core_step_us_edcc',
+            'inprocess_ratio_to_floor', 'late_ratio_1khz_inprocess', 'late_ratio_4khz_inprocess',
+            'latency_p99_us_1khz_inprocess', 'recorded_ratio_1khz_inprocess',
+            'recorded_ratio_4khz_inprocess', 'late_ratio_1khz_per_node_timed'} <= set(
         doc['targets'])
     assert all(isinstance(t['met'], bool) for t in doc['targets'].values())

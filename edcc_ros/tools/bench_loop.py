@@ -1,7 +1,7 @@
 """Benchmark of the closed loop on this machine; writes one JSON file (a benchmark, not a test).
 
-In one run (about 2.5 minutes with the default layout, 3.5 with both; ``--smoke``: a few
-hundred steps, about 25 s):
+In one run (about 4.5 minutes with the default layout; ``--smoke``: a few hundred steps,
+about a minute):
 
 * ``ring_floor_steps_per_s``: three relay processes with the graph's hops, messages, QoS and
   executor, doing no work (:mod:`edcc_ros.tools.bench_relay`), and the same collector;
@@ -13,6 +13,12 @@ hundred steps, about 25 s):
   processes under SCHED_FIFO ``--rt-priority``, a recorder beside them where one exists:
   ``late_ratio``, command arrival latency at the device (p50/p99/p999/max, from the
   joint-state stamp to the command's arrival), CPU per process;
+* issue 11 (the in-process transport, docs/inprocess.md): ``inprocess_lockstep_steps_per_s``
+  (lockstep, every node in one process on the transport, the recorder in its own process)
+  and ``inprocess_ratio_to_floor``; ``realtime_inprocess`` at 1 kHz and 4 kHz (the loop in one
+  process, the recorder running): ``late_ratio``, ``latency_us``, ``recorded_ratio`` (closed-
+  loop joint states in the bag / published), CPU per process; ``per_node_timed``: 1 kHz, one
+  process per node, timed commands (D = 2), the same fields;
 * ``core_step_us``: one ``Passivator.step`` of edcc, tdpa and none in the core alone, replaying
   the inputs of the 30 s prolonged interaction; ``edcc_memory`` after that interaction;
 * ``machine``: cores, load, Python, rclpy, RMW, executor, Fast DDS profile.
@@ -121,11 +127,14 @@ def ring_floor(steps: int, timeout: float, best_effort: bool = False) -> dict[st
 
 # -- the real graph -------------------------------------------------------------------------
 def run_graph(out: Path, args: Sequence[str], timeout: float,
-              env: dict[str, str] | None = None) -> dict[str, Any]:
-    """scripts/run_experiment in a process of its own (``env``: extra variables)."""
-    # --no-bag: the benchmark starts the recorder itself, only where it is measured.
+              env: dict[str, str] | None = None, bag: bool = False) -> dict[str, Any]:
+    """scripts/run_experiment in a process of its own (``env``: extra variables).
+
+    ``bag``: run_experiment's own recorder runs (its own process); else the benchmark starts
+    the recorder itself, only where it is measured.
+    """
     cmd = [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(out),
-           '--quiet', '--no-bag', '--timeout', str(timeout), *args]
+           '--quiet', *([] if bag else ['--no-bag']), '--timeout', str(timeout), *args]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 30,
                           env={**os.environ, **(env or {})})
     if proc.returncode != 0:
@@ -136,13 +145,19 @@ def run_graph(out: Path, args: Sequence[str], timeout: float,
     return dict(metrics)
 
 
-def lockstep(out: Path, duration: float, composed: bool, timeout: float) -> dict[str, Any]:
-    """The graph in lockstep on a soft wall that neither diverges nor ends early."""
+def lockstep(out: Path, duration: float, composed: bool, timeout: float,
+             bag: bool = False) -> dict[str, Any]:
+    """The graph in lockstep on a soft wall that neither diverges nor ends early.
+
+    ``composed``: every node in run_experiment's process, on the in-process transport (its
+    collector hears them in-process); ``bag``: with the recorder in its own process.
+    """
     args = ['--scenario', 'wall_800', '--method', 'edcc', '--duration', str(duration)]
-    m = run_graph(out, args + (['--composed'] if composed else []), timeout)
+    m = run_graph(out, args + (['--composed'] if composed else []), timeout, bag=bag)
     return {'steps_per_s': m['steps_per_s'], 'samples': m['steps'],
             'cpu_percent': m['cpu_percent'],
-            'late_commands': int(m['timing'].get('late_commands', -1))}
+            'late_commands': int(m['timing'].get('late_commands', -1)),
+            'lost_samples': m.get('lost_samples'), 'record_source': m.get('record_source')}
 
 
 def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
@@ -196,6 +211,7 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
     samples = int(t['samples'])
     late = int(t['late_commands']) + int(t['missing_commands'])
     lat = np.load(lat_file) * 1e-3 if lat_file.is_file() else np.zeros(0)
+    recorded = recorded_ratio(out / 'bench', samples) if rec_proc is not None else math.nan
     q = {name: (float(np.percentile(lat, p)) if len(lat) else math.nan)
          for name, p in (('p50', 50), ('p99', 99), ('p999', 99.9), ('max', 100))}
     return {
@@ -207,10 +223,24 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
                                    else math.nan),
         'cpu_percent': m['cpu_percent'], 'collected_states': m['steps'],
         'recorder_counts': rec_summary,
+        # Closed-loop joint states in the recorder's bag / those the device published.
+        'recorded_ratio': recorded,
         # How late the device loop itself woke for its ticks (scheduling jitter).
         'wake_late_us': {q: float(t.get(f'wake_late_{q}_us', 'nan'))
                          for q in ('p50', 'p99', 'max')},
     }
+
+
+def recorded_ratio(bag: Path, samples: int) -> float:
+    """Joint states of the closed loop in ``bag`` / those sim_device published (real time:
+    ``samples`` + 1, from the first answered sample to the last)."""
+    from edcc_ros.tools.analyze_bag import read_bag
+    try:
+        rec = read_bag(bag).record
+    except (OSError, ValueError):
+        return 0.0
+    recorded = rec.steps + rec.unmatched_joint_states - rec.leading_joint_states
+    return recorded / (samples + 1) if samples else math.nan
 
 
 def message_costs(n: int) -> dict[str, Any]:
@@ -312,6 +342,23 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
         doc['lockstep_cpu_percent'] = ls['cpu_percent']
         comp = lockstep(work / 'composed', 2 * n / 1000.0, True, timeout)
         doc['composed_steps_per_s'] = comp['steps_per_s']
+        # Issue 11: every node in one process on the in-process transport, the recorder in
+        # its own process (a reliable KEEP_ALL observer: it paces the loop, losing nothing).
+        inp = lockstep(work / 'inprocess', 2 * n / 1000.0, True, timeout, bag=True)
+        doc['inprocess_lockstep'] = inp
+        doc['inprocess_lockstep_steps_per_s'] = inp['steps_per_s']
+        doc['inprocess_ratio_to_floor'] = inp['steps_per_s'] / doc['ring_floor_steps_per_s']
+        # The loop in one process with the recorder, and one process per node with timed
+        # commands (D = 2), each for --realtime-duration s.
+        doc['realtime_inprocess'] = {}
+        for rate in (1000.0, 4000.0):
+            key = f'{int(rate)}hz'
+            doc['realtime_inprocess'][key] = realtime(
+                work / f'inprocess_{key}', rate, rt_duration, timeout,
+                [*extra, *LAYOUTS['loop_process']], rt_env, recorder=True)
+        doc['per_node_timed'] = realtime(work / 'per_node_timed', 1000.0, rt_duration,
+                                         timeout, [*extra, '--command-delay', '2'], rt_env,
+                                         recorder=True)
         doc['realtime'] = {}
         doc['realtime_layouts'] = {}
         for layout in args.layouts.split(','):
@@ -335,7 +382,7 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def targets(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Issue 5's targets against this run's figures (per-node layout for real time)."""
+    """Issue 5's and issue 11's targets against this run's figures."""
     rt = doc['realtime']
     rows = {
         'late_ratio_1khz': (rt['1000hz']['late_ratio'], '<=', 0.001),
@@ -345,6 +392,16 @@ def targets(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
         'composed_steps_per_s': (doc['composed_steps_per_s'], '>=', 5000.0),
         'core_step_us_edcc': (doc['core_step_us']['edcc'], '<=', 2.0),
     }
+    inp = doc['realtime_inprocess']
+    rows.update({
+        'inprocess_ratio_to_floor': (doc['inprocess_ratio_to_floor'], '>=', 10.0),
+        'late_ratio_1khz_inprocess': (inp['1000hz']['late_ratio'], '<=', 1e-4),
+        'late_ratio_4khz_inprocess': (inp['4000hz']['late_ratio'], '<=', 1e-3),
+        'latency_p99_us_1khz_inprocess': (inp['1000hz']['latency_us']['p99'], '<=', 100.0),
+        'recorded_ratio_1khz_inprocess': (inp['1000hz']['recorded_ratio'], '>=', 1.0),
+        'recorded_ratio_4khz_inprocess': (inp['4000hz']['recorded_ratio'], '>=', 1.0),
+        'late_ratio_1khz_per_node_timed': (doc['per_node_timed']['late_ratio'], '<=', 0.01),
+    })
     for layout, runs in doc['realtime_layouts'].items():
         if layout != 'per_node':
             rows[f'late_ratio_1khz_{layout}'] = (runs['1000hz']['late_ratio'], '<=', 0.001)
@@ -413,6 +470,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'real time {layout} {key}: late_ratio {r["late_ratio"]:.4f}, latency p50 '
                   f'{r["latency_us"]["p50"]:.0f} us, p99 {r["latency_us"]["p99"]:.0f} us, '
                   f'max {r["latency_us"]["max"]:.0f} us')
+    print(f'in-process lockstep {doc["inprocess_lockstep_steps_per_s"]:.0f} steps/s (ratio to '
+          f'floor {doc["inprocess_ratio_to_floor"]:.1f})')
+    for key, r in [*doc['realtime_inprocess'].items(), ('per_node_timed', doc['per_node_timed'])]:
+        print(f'real time {key}: late_ratio {r["late_ratio"]:.5f}, latency p50 '
+              f'{r["latency_us"]["p50"]:.0f} us, p99 {r["latency_us"]["p99"]:.0f} us, '
+              f'recorded_ratio {r["recorded_ratio"]:.4f}')
     print(f'core step us: {doc["core_step_us"]}; memory {doc["edcc_memory"]["entries"]} '
           f'entries, {doc["edcc_memory"]["bytes"]} B')
     missed = [name for name, t in doc['targets'].items() if not t['met']]

@@ -1,7 +1,7 @@
 """Run the edcc_ros graph on a scenario and write ``metrics.json`` from what the nodes published.
 
 Each node runs in its own process (as ``ros2 launch`` would), or all in one process on one
-executor with ``--composed``, or ``--group``\ ed (nodes of one process talk in-process,
+executor with ``--composed``, or in groups (``--group``; nodes of one process talk in-process,
 docs/inprocess.md). The ``recorder`` (its own process) writes every topic into ``DIR/bag``
 unless ``--no-bag``, and the metrics are computed from that bag; without one, from a collector
 in this process (lossless with ``--composed``, where it hears the loop in-process).
@@ -395,26 +395,21 @@ def complete_record(out: Path, args: argparse.Namespace, collector: Any) -> tupl
     return build_record(collector.joint_states, collector.states), source
 
 
-def record_gaps(record: Any, args: argparse.Namespace, timing: dict[str, str],
-                dt: float) -> int:
+def record_gaps(record: Any, args: argparse.Namespace, timing: dict[str, str]) -> int | None:
     """Closed-loop samples the device produced that the record's joint states lack.
 
     sim_device counts its samples (``timing``): lockstep publishes ``samples`` joint states,
     real time one more (the last, after the last step); the record holds those it has from the
     first answered sample on (with a state or, if the passivation did not answer one, without).
-    With a device driver the stamps are the host's reception times, so a step of more than
-    1.5 periods between recorded samples counts as lost samples.
+    A device driver stamps samples with the host's reception time and does not publish the
+    device's sequence numbers, so the loss cannot be told here: None.
     """
-    import numpy as np
-    if args.device == 'sim' and 'samples' in timing:
-        expected = int(timing['samples']) + (1 if args.mode == 'realtime' else 0)
-        recorded = (int(record.steps) + int(record.unmatched_joint_states)
-                    - int(record.leading_joint_states))
-        return max(0, expected - recorded)
-    if record.steps < 2:
-        return 0
-    steps = np.diff(record.stamp_ns) / (dt * 1e9)
-    return int(np.sum(np.round(steps[steps > 1.5]) - 1))
+    if args.device != 'sim' or 'samples' not in timing:
+        return None
+    expected = int(timing['samples']) + (1 if args.mode == 'realtime' else 0)
+    recorded = (int(record.steps) + int(record.unmatched_joint_states)
+                - int(record.leading_joint_states))
+    return max(0, expected - recorded)
 
 
 def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
@@ -429,14 +424,14 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
     record, source = complete_record(out, args, collector)
     scenario = get_scenario(args.scenario)
     metrics = record.metrics(scenario.surface, scenario.divergence_limit)
-    lost = record_gaps(record, args, collector.timing, scenario.dt)
+    lost = record_gaps(record, args, collector.timing)
     metrics['record_source'] = source
     metrics['lost_samples'] = lost
     # Samples the device produced in closed loop that the passivation did not answer in time.
     metrics['unanswered_samples'] = int(record.unmatched_joint_states
                                         - record.leading_joint_states)
     # The observer integrates across a gap with the force of its last sample: say so.
-    metrics['energy_across_gap'] = lost > 0
+    metrics['energy_across_gap'] = None if lost is None else lost > 0
     metrics['interrupted'] = interrupted
     metrics['wall_time_s'] = wall_time_s
     metrics['mode'] = args.mode
