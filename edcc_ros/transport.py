@@ -30,6 +30,7 @@ from collections import deque
 from queue import SimpleQueue
 import os
 import threading
+import time
 from typing import Any, Callable
 
 from rclpy._rclpy_pybind11 import RCLError
@@ -40,6 +41,8 @@ from rclpy.serialization import serialize_message
 ENV = 'EDCC_ROS_INPROCESS'
 #: Serialized messages a lockstep cycle may hold for DDS before they are written.
 EGRESS_BATCH = 64
+#: How long a DDS write waits for a full KEEP_ALL reader before the message is given up [s].
+WRITE_GIVE_UP_S = 30.0
 #: Serialized copies remembered per topic to recognise them when they come back over DDS.
 RECENT = 1024
 
@@ -231,6 +234,7 @@ class InProcessPublisher(Publisher):
             queue.clear()
         finally:
             th.active = False
+            th.queue.clear()      # after a callback raised: nothing stale for the next publish
             _flush(th)
 
     def get_subscription_count(self) -> int:
@@ -240,13 +244,17 @@ class InProcessPublisher(Publisher):
 
     def _write(self, msg: Any) -> None:
         """Publish on DDS; a KEEP_ALL writer whose reader is full blocks, then fails with a
-        timeout: try again until the reader takes or the process is interrupted."""
+        timeout: try again until the reader takes, the process is interrupted, or a reader
+        has taken nothing for ``WRITE_GIVE_UP_S`` (the message is then dropped for it)."""
+        deadline = 0.0
         while True:
             try:
                 super().publish(msg)
                 return
             except RCLError:
-                if _interrupted.is_set() or self._node is None or \
+                now = time.monotonic()
+                deadline = deadline or now + WRITE_GIVE_UP_S
+                if _interrupted.is_set() or now > deadline or self._node is None or \
                         not self._node.context.ok():
                     return
 
