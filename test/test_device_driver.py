@@ -274,9 +274,12 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     conv = conversion_for(sc.resolution, sc.max_effort)
     # Its own process, so that its clock does not share a GIL with this test's collector.
     port = str(tmp_path / 'device')
+    # Above the loop's priority, as run_experiment runs it: the loop's thread now runs the
+    # environment and the passivation too, and a device starved by it sends no samples.
     emu = procs.start('emulator', [str(ROOT / 'scripts' / 'device_emulator'), '--link', port,
                                    '--hold', '--record', str(tmp_path / 'device.npz'),
-                                   '--log', str(tmp_path / 'commands.csv')])
+                                   '--log', str(tmp_path / 'commands.csv')],
+                      env={'EDCC_ROS_RT_PRIORITY': '30'})
     try:
         params = scenario_parameters(sc, 'edcc', mode='realtime')
         params['passivation']['wait_for_subscribers'] = 1
