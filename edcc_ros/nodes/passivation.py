@@ -24,7 +24,7 @@ from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS,
                                       VARIANTS)
 from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.validation import non_negative
-from edcc_ros.nodes.common import (finite_list, GraphNode, MODES, names_joint,
+from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
                                    observer_qos, ParameterHelper, run, sample_qos,
                                    stamp_ns)
 
@@ -214,11 +214,11 @@ class PassivationNode(GraphNode):
             self.get_logger().info(f'switched to {pas.method} ({pas.variant}) at sample '
                                    f'stamp {ns} ns')
         cmd = self._cmd
-        cmd.header.stamp = js.header.stamp
+        copy_stamp(cmd.header.stamp, js.header.stamp)
         cmd.effort[0] = -f
         self._cmd_pub.publish(cmd)
         st = self._state
-        st.header.stamp = js.header.stamp
+        copy_stamp(st.header.stamp, js.header.stamp)
         p = st.position
         p[0] = pas.energy
         p[1] = pas.reference_energy

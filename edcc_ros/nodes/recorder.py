@@ -318,8 +318,9 @@ class Recorder(GraphNode):
             return
         self.closed = True
         if self._writer is not None:
-            # What had reached this process when the run ended belongs in the bag too.
-            self._drain(self._writer, self._params['queue_depth'])
+            # What had reached this process when the run ended belongs in the bag too (a
+            # KEEP_ALL reader may hold more than queue_depth).
+            self._drain(self._writer, 1 << 30)
         self._raw.clear()
         for sub in list(self.subscriptions):
             self.destroy_subscription(sub)
@@ -441,8 +442,12 @@ class Recorder(GraphNode):
         else:
             reliable = mode == 'reliable'
         durable = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+        # A reliable topic is taken KEEP_ALL: if this node falls behind, the publisher's
+        # history holds what it has not yet taken (a lockstep publisher waits for it), so a
+        # sample is lost only when a real-time publisher's history overflows.
         qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=self._params['queue_depth'],
+            history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
+            depth=self._params['queue_depth'],
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
                         else DurabilityPolicy.VOLATILE))
