@@ -12,7 +12,8 @@ Usage::
 
     device_emulator [--scenario pendulum] [--link /tmp/edcc_device] [--log commands.csv]
 
-It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM.
+It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM
+(and then until its record ends at zero torque, at most 1 s).
 With ``EDCC_ROS_RT_PRIORITY=N`` it runs under SCHED_FIFO N, as a device keeps its own clock
 (``run_experiment`` asks for 30, above the loop's 20).
 The port is a symlink (``--link``) to the current pty, so it can "come back" under the same
@@ -390,6 +391,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         while not stop.wait(0.2):
             pass
+        # A device outlives its host: a Ctrl-C to the terminal's process group, or the death
+        # of its parent, reaches the driver and this emulator at once. Keep sampling until
+        # the record ends at zero torque (the driver's last command, or the watchdog once
+        # commands stop), at most 1 s.
+        give_up = time.monotonic() + 1.0
+        while (not emu.hold and emu.sample_applied and emu.sample_applied[-1] != 0
+               and time.monotonic() < give_up):
+            time.sleep(0.005)
     finally:
         emu.stop()
         if args.log:

@@ -25,15 +25,15 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.records import build_record
-from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
                             scenario_parameters, use_hardware, use_timed_commands,
                             write_params_file)
+from edcc_ros.tools.experiment_args import (ArgumentError, check_groups, HARDWARE_GROUP,
+                                            parse)
 
 
 class Collector:
@@ -103,8 +103,9 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-#: The process layout of a real-time run on hardware or the emulator, unless --group is given.
-HARDWARE_GROUP = ('virtual_environment,passivation,device_driver',)
+#: Exit status of a run cut short by SIGINT or SIGTERM (the shell's 128 + SIGINT): not 0,
+#: so a script does not take its partial metrics.json for a complete run.
+EXIT_INTERRUPTED = 130
 #: SCHED_FIFO priority of that process unless EDCC_ROS_RT_PRIORITY is set (0 turns it off).
 HARDWARE_RT_PRIORITY = 20
 
@@ -112,16 +113,8 @@ HARDWARE_RT_PRIORITY = 20
 def process_groups(graph: Sequence[Any], groups: Sequence[str]) -> list[list[Any]]:
     """The processes to start: each ``NODE,NODE`` of ``groups`` together, the rest alone."""
     by_name = {spec.name: spec for spec in graph}
-    result: list[list[Any]] = []
-    placed: set[str] = set()
-    for group in groups:
-        names = [n.strip() for n in group.split(',') if n.strip()]
-        bad = [n for n in names if n not in by_name or n in placed]
-        if bad or not names:
-            raise SystemExit(f'error: --group {group!r}: unknown or repeated node(s) {bad}; '
-                             f'nodes: {", ".join(by_name)}')
-        placed.update(names)
-        result.append([by_name[n] for n in names])
+    result = [[by_name[n] for n in names] for names in check_groups(groups, list(by_name))]
+    placed = {spec.name for group in result for spec in group}
     result.extend([spec] for spec in graph if spec.name not in placed)
     return result
 
@@ -145,35 +138,97 @@ def _subprocess_env() -> dict[str, str]:
     return env
 
 
+#: prctl(2) option: the signal this process gets when its parent dies (Linux only).
+_PR_SET_PDEATHSIG = 1
+
+
+def _bind_to_parent() -> Callable[[], None]:
+    """A ``preexec_fn`` that ties a child to this runner.
+
+    In the child, before it runs Python: SIGINT is ignored until the child installs its own
+    handler (``nodes.common.run`` and the emulator do, first thing), so a Ctrl-C that reaches
+    a child still importing cannot end it with a KeyboardInterrupt traceback (the runner
+    stops it with SIGTERM instead, which also ends a child not yet handling it, silently);
+    and, on Linux, ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` makes the kernel send the child
+    SIGTERM if the runner dies, even by SIGKILL, so it stops cleanly (zero torque, bag
+    closed) instead of running on. Elsewhere there is no parent-death signal: a child of a
+    killed runner runs until stopped.
+    """
+    parent = os.getpid()
+    prctl = None
+    if sys.platform.startswith('linux'):
+        import ctypes
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+
+    def preexec() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if prctl is not None:
+            prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+            if os.getppid() != parent:
+                # The runner died before the prctl: nobody will stop this child.
+                os.kill(os.getpid(), signal.SIGTERM)
+    return preexec
+
+
 def _spawn(argv: list[str], log: Path,
            extra_env: dict[str, str] | None = None) -> 'subprocess.Popen[bytes]':
-    """Start ``python ARGV...`` with this run's environment, output to ``log``."""
+    """Start ``python ARGV...`` with this run's environment, output to ``log``, bound to this
+    process (:func:`_bind_to_parent`)."""
     env = _subprocess_env()
     for key, value in (extra_env or {}).items():
         env.setdefault(key, value)
-    return subprocess.Popen([sys.executable, *argv], env=env,
-                            stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
+    with open(log, 'wb') as out:
+        return subprocess.Popen([sys.executable, *argv], env=env, stdout=out,
+                                stderr=subprocess.STDOUT, preexec_fn=_bind_to_parent())
 
 
-def _wait_for_path(path: Path, deadline: float) -> None:
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached the runner: a terminal's Ctrl-C or a supervisor's stop."""
+
+
+class StopSignal:
+    """SIGINT and SIGTERM handlers that only note the signal; the runner polls
+    :meth:`check` between spins and winds the run down itself."""
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._previous = {sig: signal.signal(sig, self._handler)
+                          for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.signum = self.signum or signum
+
+    def check(self) -> None:
+        if self.signum:
+            raise Interrupted(signal.Signals(self.signum).name)
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _wait_for_path(path: Path, deadline: float, stop: StopSignal) -> None:
     """Poll for the emulator's pty link (a file appearing; no event to wait on)."""
     while not path.exists():
+        stop.check()
         if time.monotonic() > deadline:
             raise TimeoutError(f'{path} did not appear')
         time.sleep(0.01)
 
 
 def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
-                    procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
+                    procs: dict[str, 'subprocess.Popen[bytes]'], stop: StopSignal) -> None:
     """Until the observers subscribe to passivation/state and the loop's nodes to joint_states.
 
     The recorder subscribes to a topic only once it sees a publisher, so it joins
     joint_states after the device is up; the device's own ``wait_for_subscribers`` covers it.
     """
     while time.monotonic() < deadline:
+        stop.check()
         crashed = [n for n, p in procs.items() if p.poll() is not None]
         if crashed:
-            raise RuntimeError(f'node(s) {crashed} exited during start-up; see their logs')
+            raise RuntimeError(f'node(s) {", ".join(crashed)} exited during start-up; see '
+                               f'{", ".join(n + ".log" for n in crashed)}')
         if (node.count_subscribers('passivation/state') >= observers
                 and node.count_subscribers('joint_states') >= 3
                 and node.count_publishers('effort_command') >= 1):
@@ -199,19 +254,31 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers
     params['passivation']['wait_for_subscribers'] = observers
-    for item in args.param or []:
-        node, _, assignment = item.partition(':')
-        name, _, raw = assignment.partition('=')
-        if not (node and name and raw):
-            raise SystemExit(f'error: --param wants NODE:NAME=VALUE, got {item!r}')
-        params.setdefault(node, {})[name] = json.loads(raw) if raw[0] in '-0123456789tf[' \
-            else raw
+    # Checked by experiment_args.check: (node, name, value) of a node of this run.
+    for node, name, value in args.param:
+        params.setdefault(node, {})[name] = value
     return params
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Run the experiment; return the metrics document and, if a SIGINT or SIGTERM cut the
+    run short, the signal's name ('' for a complete run).
+
+    Every path out stops the nodes with SIGTERM (each publishes its last zero command and
+    closes its files), the emulator after them (a device outlives its host), and a run that
+    ends or is interrupted writes metrics.json for what was collected (:func:`write_metrics`).
+    """
+    stop = StopSignal()
+    try:
+        return _run(args, stop)
+    finally:
+        stop.restore()
+
+
+def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], str]:
     import rclpy
-    from edcc_ros.nodes.common import apply_realtime_priority, executor_kind, make_executor
+    from rclpy.signals import SignalHandlerOptions
+    from edcc_ros.nodes.common import apply_realtime_priority, make_executor
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -223,7 +290,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.composed:
         # The nodes run here: this process gets their priority (the observers share it).
         apply_realtime_priority()
-    rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
+    # rclpy's own handlers would raise ExternalShutdownException out of the spin: this
+    # runner winds down itself (StopSignal).
+    rclpy.init(args=['--ros-args', '--params-file', str(params_file)],
+               signal_handler_options=SignalHandlerOptions.NO)
     collector = Collector(args.mode)
     executor = make_executor()
     executor.add_node(collector.node)
@@ -252,6 +322,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     emulator: subprocess.Popen[bytes] | None = None
     released = math.inf
+    interrupted = ''
+    pids: dict[str, int] = {'runner': os.getpid()}
+    cpu_start: dict[str, float] = {}
+    cpu_last: dict[str, float] = {}
+    cpu_t0 = cpu_at = 0.0
     try:
         if args.device == 'emulator':
             # Held still until the loop is closed, then released (SIGUSR1).
@@ -260,7 +335,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                '--record', str(out / 'device.npz')], out / 'emulator.log',
                               {'EDCC_ROS_RT_PRIORITY': str(HARDWARE_RT_PRIORITY + 10)})
             procs['emulator'] = emulator
-            _wait_for_path(out / 'device', deadline)
+            _wait_for_path(out / 'device', deadline, stop)
         if not args.no_bag:
             procs['recorder'] = _spawn([
                 '-m', 'edcc_ros.nodes.recorder', '--ros-args', '-p', f'output_dir:={out}',
@@ -270,7 +345,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for spec in [s for s in graph if s.name != device_node] + \
                     [s for s in graph if s.name == device_node]:
                 if spec.name == device_node and not hardware:
-                    _wait_for_graph(executor, collector.node, observers, deadline, procs)
+                    _wait_for_graph(executor, collector.node, observers, deadline, procs,
+                                    stop)
                 node = spec.load_class()()
                 composed.append(node)
                 executor.add_node(node)
@@ -285,18 +361,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if group is not device_group:
                     start_group(group)
             if not hardware and len(device_group) == 1:
-                _wait_for_graph(executor, collector.node, observers, deadline, procs)
+                _wait_for_graph(executor, collector.node, observers, deadline, procs,
+                                    stop)
             device = start_group(device_group)
         # Looked up once: this loop runs once per callback.
         device_obj = next((n for n in composed if n.get_name() == device_node), None)
         last_report = t0
-        pids = {name: p.pid for name, p in procs.items()}
-        pids['runner'] = os.getpid()
-        cpu_start: dict[str, float] = {}
-        cpu_last: dict[str, float] = {}
-        cpu_t0 = cpu_at = 0.0
+        pids.update({name: p.pid for name, p in procs.items()})
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+            # Before the checks below: a Ctrl-C reaches the nodes too, and a node that
+            # stopped for it must not read as the end of the run or as a crash.
+            stop.check()
             if collector.arrivals and time.monotonic() - cpu_at > 0.25:
                 # CPU use from the first closed-loop sample to the last reading while every
                 # process was still alive (the device exits at the end).
@@ -342,27 +418,57 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         while ((len(collector.states) < steps or collector.timing.get('finished') != '1')
                and time.monotonic() < drain_until and not hardware):
             executor.spin_once(timeout_sec=0.02)
+            stop.check()
+    except Interrupted as exc:
+        interrupted = str(exc)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for name, p in procs.items():
-            try:
-                # The recorder may still be writing what it has queued.
-                p.wait(timeout=30.0 if name == 'recorder' else 5.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        # The emulator last: it stands for the device, which sees the driver's last zero.
+        _stop_processes({n: p for n, p in procs.items() if p is not emulator})
+        _stop_processes({n: p for n, p in procs.items() if p is emulator})
         for n in composed:
             n.on_shutdown()
             executor.remove_node(n)
             n.destroy_node()
         collector.node.destroy_node()
         rclpy.try_shutdown()
+    cpu_percent = {name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
+                          if cpu_last else math.nan) for name in pids}
+    doc = write_metrics(args, collector, time.monotonic() - t0, cpu_percent, interrupted)
+    return doc, interrupted
+
+
+def _stop_processes(procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
+    """SIGTERM to each live process, then wait for all; kill what does not stop in time."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for name, p in procs.items():
+        try:
+            # The recorder may still be writing what it has queued.
+            p.wait(timeout=30.0 if name == 'recorder' else 5.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def write_metrics(args: argparse.Namespace, collector: Collector, wall_time_s: float,
+                  cpu_percent: dict[str, float], interrupted: str) -> dict[str, Any]:
+    """Write ``metrics.json`` and ``record.npz`` from what ``collector`` received; the one
+    place both a complete and an interrupted run (``interrupted``: the signal's name) go.
+
+    An interrupted run's figures cover the samples up to the interrupt, and say so:
+    ``"interrupted": true`` and ``"interrupted_by"``.
+    """
+    from edcc_ros.nodes.common import executor_kind
+    out: Path = args.out
+    hardware = args.device != 'sim'
     record = build_record(collector.joint_states, collector.states)
     scenario = get_scenario(args.scenario)
     metrics = record.metrics(scenario.surface, scenario.divergence_limit)
-    metrics['wall_time_s'] = time.monotonic() - t0
+    metrics['interrupted'] = bool(interrupted)
+    if interrupted:
+        metrics['interrupted_by'] = interrupted
+    metrics['wall_time_s'] = wall_time_s
     metrics['mode'] = args.mode
     metrics['samples_published'] = len(collector.joint_states)
     metrics['states_received'] = len(collector.states)
@@ -372,9 +478,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.no_bag:
         metrics['bag'] = str(out / 'bag')
     metrics['steps_per_s'] = collector.steps_per_s()
-    metrics['cpu_percent'] = {
-        name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
-               if cpu_last else math.nan) for name in pids}
+    metrics['cpu_percent'] = cpu_percent
     metrics['executor'] = executor_kind()
     metrics['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
@@ -383,66 +487,27 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return doc
 
 
-def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='run_experiment', description=__doc__.splitlines()[0])
-    ap.add_argument('--scenario', default='wall_18k', choices=tuple(SCENARIOS))
-    ap.add_argument('--method', default='edcc', choices=METHODS)
-    ap.add_argument('--variant', default='dissipative', choices=VARIANTS)
-    ap.add_argument('--mode', default='lockstep', choices=('lockstep', 'realtime'))
-    ap.add_argument('--command-delay', type=int, default=None, metavar='D',
-                    help='timed commands: the answer to sample k acts over exactly '
-                    '[k+D, k+D+1], zero if late, and the passivation predicts across D '
-                    f'(default {HARDWARE_COMMAND_DELAY} on a device, 0 for sim_device: the '
-                    'newest command by the deadline)')
-    ap.add_argument('--duration', type=float, default=None,
-                    help='run length [s] (default: the scenario\'s)')
-    ap.add_argument('--out', type=Path, required=True, help='output directory')
-    ap.add_argument('--composed', action='store_true',
-                    help='all nodes in this one process, on one executor')
-    ap.add_argument('--group', action='append', metavar='NODE,NODE',
-                    help='run these graph nodes together in one process (repeatable); '
-                    'the others run one per process. Default with --device emulator|serial: '
-                    f'{HARDWARE_GROUP[0]} (--group device_driver runs each node alone)')
-    ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
-                    help='override a node parameter (repeatable)')
-    ap.add_argument('--device', default='sim', choices=('sim', 'emulator', 'serial'),
-                    help='sim: the sim_device node; emulator: device_driver against the '
-                    'device emulator on a pty; serial: device_driver on --port (real time)')
-    ap.add_argument('--port', default='', help='serial port of the device (--device serial)')
-    ap.add_argument('--enable', action='store_true',
-                    help='--device serial: enable the motor at connection (else call '
-                    '~/enable yourself)')
-    ap.add_argument('--no-bag', action='store_true', help='do not record a bag')
-    ap.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'),
-                    help='bag storage format')
-    ap.add_argument('--timeout', type=float, default=600.0, help='give up after [s]')
-    ap.add_argument('--quiet', action='store_true', help='no progress lines')
-    return ap
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    if args.duration is not None and args.duration <= 0:
-        raise SystemExit('error: --duration must be > 0')
-    if args.device == 'serial' and not args.port:
-        raise SystemExit('error: --device serial needs --port')
-    if args.device != 'sim' and args.mode != 'realtime':
-        print('note: a hardware device runs in real time; using --mode realtime',
-              file=sys.stderr)
-        args.mode = 'realtime'
-    if args.device != 'sim' and args.composed:
-        raise SystemExit('error: --composed runs the simulated device only')
-    if args.command_delay is not None and not 0 <= args.command_delay <= TIMED_WINDOW:
-        raise SystemExit(f'error: --command-delay must be 0..{TIMED_WINDOW} samples')
-    if args.command_delay and args.mode != 'realtime':
-        raise SystemExit('error: --command-delay is for --mode realtime (lockstep answers '
-                         'every sample)')
-    doc = run(args)
+    try:
+        args = parse(argv)
+    except ArgumentError as exc:
+        print(f'run_experiment: error: {exc}', file=sys.stderr)
+        return 2
+    try:
+        doc, interrupted = run(args)
+    except (RuntimeError, TimeoutError) as exc:
+        # The nodes are stopped and their logs kept; the cause is in them.
+        print(f'run_experiment: error: {exc}', file=sys.stderr)
+        return 1
     from edcc_ros.tools.reproduce_paper import table
     print(table(doc['scenarios']))
     m = doc['scenarios'][args.scenario][args.method]
     print(f'\n{m["steps"]} samples in {m["wall_time_s"]:.1f} s; timing: {m["timing"]}')
     print(f'wrote {args.out}/metrics.json')
+    if interrupted:
+        print(f'run_experiment: interrupted by {interrupted} after {m["steps"]} samples; '
+              'metrics.json covers them ("interrupted": true)', file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 

@@ -1,0 +1,118 @@
+"""run_experiment's command line, without starting anything (no rclpy, no processes)."""
+
+import subprocess
+import sys
+
+import pytest
+
+from edcc_ros.tools.experiment_args import ArgumentError, parse, parse_value
+from edcc_ros.tools.run_experiment import build_parameters, process_groups
+from edcc_ros.graph import load_graph
+from graph_helpers import ROOT
+
+
+def args(tmp_path, *argv):
+    return parse(['--out', str(tmp_path / 'out'), *argv])
+
+
+@pytest.mark.parametrize('text,value', [
+    ('tdpa', 'tdpa'), ('2.5', 2.5), ('3', 3), ('true', True), ('False', False),
+    ('-1e-3', '-1e-3'), ('-1.5e-3', -1.5e-3), ('[1, 2]', [1, 2]), ('', ''),
+    ('a: b', 'a: b'), ('[1, x]', '[1, x]'), ('null', 'null'), ("'7'", '7'), ('~', '~'), ('t', 't'), ('f', 'f')])
+def test_param_values_are_read_as_ros2_param_set_reads_them(text, value):
+    got = parse_value(text)
+    assert got == value and type(got) is type(value)
+
+
+def test_param_values_reach_the_nodes_with_their_declared_types(tmp_path):
+    a = args(tmp_path, '--param', 'passivation:method=tdpa', '--param',
+             'passivation:max_force=2', '--param', 'sim_device:human_force=2.5', '--param',
+             'passivation:velocity_threshold=1e-3', '--param',
+             'virtual_environment:environment=cubic')
+    params = build_parameters(a)
+    assert a.method == 'tdpa' and params['passivation']['method'] == 'tdpa'
+    assert params['passivation']['max_force'] == 2.0
+    assert type(params['passivation']['max_force']) is float
+    assert params['sim_device']['human_force'] == 2.5
+    assert params['passivation']['velocity_threshold'] == 1e-3
+    assert params['virtual_environment']['environment'] == 'cubic'
+
+
+def test_defaults_resolve_mode_method_and_variant(tmp_path):
+    a = args(tmp_path)
+    assert (a.mode, a.method, a.variant) == ('lockstep', 'edcc', 'dissipative')
+    assert args(tmp_path, '--device', 'emulator').mode == 'realtime'
+
+
+def test_groups_are_placed_as_given_and_the_rest_alone(tmp_path):
+    graph = load_graph(hardware=True)
+    groups = process_groups(graph, ['passivation,device_driver'])
+    assert [[s.name for s in g] for g in groups] == [['passivation', 'device_driver'],
+                                                       ['virtual_environment']]
+
+
+# The README's table of bad arguments (run_experiment): every row, and the word the
+# one-line error must name.
+BAD = [
+    (['--param', 'recorder:storage=mcap'], 'unknown node'),
+    (['--param', 'device_driver:port=/dev/x'], 'unknown node'),          # not in a sim run
+    (['--device', 'emulator', '--param', 'sim_device:mass=1.0'], 'unknown node'),
+    (['--param', 'passivation:gain=1.0'], "no parameter 'gain'"),
+    (['--param', 'passivation:max_force=big'], 'is a double'),
+    (['--param', 'passivation:method=1'], 'is a string'),
+    (['--param', 'passivation:method=pid'], 'must be one of'),
+    (['--param', 'passivation:method'], 'NODE:NAME=VALUE'),
+    (['--param', 'passivation:mode=realtime'], 'set for every node by --mode'),
+    (['--method', 'edcc', '--param', 'passivation:method=tdpa'], 'conflicts'),
+    (['--duration', '-1'], '--duration'),
+    (['--duration', '0'], '--duration'),
+    (['--duration', 'inf'], '--duration'),
+    (['--duration', 'soon'], '--duration'),
+    (['--timeout', '0'], '--timeout'),
+    (['--device', 'serial'], 'needs --port'),
+    (['--port', '/dev/ttyACM0'], '--port is for --device serial'),
+    (['--enable'], '--enable is for --device serial'),
+    (['--device', 'emulator', '--mode', 'lockstep'], 'conflicts with --device'),
+    (['--device', 'emulator', '--composed'], '--composed'),
+    (['--composed', '--group', 'passivation,sim_device'], 'conflict'),
+    (['--group', 'passivation,recorder'], 'unknown or repeated'),
+    (['--group', 'passivation', '--group', 'passivation'], 'unknown or repeated'),
+    (['--command-delay', '99', '--mode', 'realtime'], '--command-delay'),
+    (['--command-delay', '2'], 'for --mode realtime'),
+    (['--mode', 'fast'], '--mode'),
+    (['--scenario', 'moon'], '--scenario'),
+    (['--bogus'], '--bogus'),
+]
+
+
+@pytest.mark.parametrize('argv,names', BAD, ids=[' '.join(a) for a, _ in BAD])
+def test_every_bad_argument_is_one_line_naming_it(tmp_path, argv, names):
+    with pytest.raises(ArgumentError) as err:
+        args(tmp_path, *argv)
+    message = str(err.value)
+    assert names in message and '\n' not in message
+
+
+def test_missing_out_and_out_a_file_are_bad_arguments(tmp_path):
+    with pytest.raises(ArgumentError, match='--out'):
+        parse([])
+    (tmp_path / 'file').write_text('')
+    with pytest.raises(ArgumentError, match='not a directory'):
+        parse(['--out', str(tmp_path / 'file')])
+
+
+def test_the_executable_exits_2_with_one_line_before_starting_anything(tmp_path):
+    out = tmp_path / 'out'
+    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out',
+                           str(out), '--param', 'passivation:method=pid'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count('\n') == 1 and 'passivation.method' in proc.stderr, proc.stderr
+    assert proc.stdout == '' and not out.exists()
+
+
+def test_the_argument_handling_never_imports_rclpy():
+    code = ('import sys; from edcc_ros.tools import run_experiment; '
+            "run_experiment.build_parameters(run_experiment.parse(['--out', '/nonexistent'])); "
+            "print('rclpy' in sys.modules)")
+    assert subprocess.check_output([sys.executable, '-c', code], text=True).strip() == 'False'

@@ -1,0 +1,231 @@
+"""Signals as a terminal and a supervisor send them: to the whole process group, and SIGKILL.
+
+A terminal's Ctrl-C is SIGINT to every process of the foreground group at once, so the
+runner and its nodes get it together; a supervisor's stop is SIGTERM; a killed runner's
+children must notice by themselves. Each process under test is started in a session of its
+own (``start_new_session``), so ``os.killpg`` reaches exactly it and its children.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+
+from graph_helpers import ROOT, RosClient
+from edcc_ros.core.records import METHOD_CODES, RunRecord
+from edcc_ros.nodes.common import REALTIME_QOS
+from edcc_ros.tools.analyze_bag import read_bag
+from edcc_ros.tools.run_experiment import EXIT_INTERRUPTED
+
+pytestmark = pytest.mark.timeout(90)
+
+
+def _stat(pid: int) -> list[str] | None:
+    """Fields of /proc/PID/stat after the command name (state, ppid, pgrp, ...); None if the
+    process is gone or a zombie (it has exited; only its exit status is left)."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return None if fields[0] in 'ZX' else fields
+
+
+def _processes() -> dict[int, list[str]]:
+    found = {}
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            fields = _stat(int(entry))
+            if fields is not None:
+                found[int(entry)] = fields
+    return found
+
+
+def group_members(pgid: int) -> list[int]:
+    return [pid for pid, f in _processes().items() if int(f[2]) == pgid]
+
+
+def children_of(pid: int) -> list[int]:
+    return [p for p, f in _processes().items() if int(f[1]) == pid]
+
+
+def wait_until_gone(pids: list[int], timeout: float) -> list[int]:
+    """Poll until every pid has exited; those still alive at the deadline."""
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = [p for p in pids if _stat(p) is not None]
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.02)
+
+
+@pytest.fixture
+def ros():
+    client = RosClient()
+    yield client
+    client.close()
+
+
+def start_runner(out: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out', str(out),
+         '--quiet', '--duration', '60', *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def wait_for_samples(ros: RosClient, proc: subprocess.Popen[str], n: int,
+                     device: bool = False) -> None:
+    """Until ``n`` loop samples went by and the recorder has written some (its status says
+    so); with a device, until it moves too (the emulator holds it until the loop is closed)."""
+    seen, positions, recorded = [], set(), []
+
+    def on_status(msg: DiagnosticArray) -> None:
+        recorded[:] = [int(kv.value) for st in msg.status for kv in st.values
+                       if kv.key == 'messages /joint_states']
+    ros.node.create_subscription(JointState, 'passivation/state',
+                                 lambda m: seen.append(1), REALTIME_QOS)
+    ros.node.create_subscription(JointState, 'joint_states',
+                                 lambda m: positions.add(m.position[0]), REALTIME_QOS)
+    ros.node.create_subscription(DiagnosticArray, 'recorder/status', on_status, 10)
+    ros.spin_until(lambda: proc.poll() is not None or (
+        len(seen) >= n and recorded and recorded[0] > 0
+        and (not device or len(positions) > 1)), 60, f'{n} samples, recorded')
+    assert proc.poll() is None, proc.communicate()
+
+
+def no_traceback(out: Path, *texts: str) -> None:
+    for text in texts:
+        assert 'Traceback' not in text, text
+    for log in out.glob('*.log'):
+        assert 'Traceback' not in log.read_text(), log.name
+
+
+RUNS = {
+    # TDPA through --param, as ros2 param set would read the value.
+    'lockstep': ['--scenario', 'wall_800', '--param', 'passivation:method=tdpa'],
+    'realtime': ['--scenario', 'wall_800', '--mode', 'realtime'],
+    'composed': ['--scenario', 'wall_800', '--mode', 'realtime', '--composed'],
+    'emulator': ['--device', 'emulator', '--scenario', 'pendulum'],
+}
+
+
+@pytest.mark.parametrize('run', RUNS)
+def test_ctrl_c_to_the_group_of_run_experiment_ends_it_cleanly(tmp_path, ros, run):
+    out = tmp_path / 'out'
+    proc = start_runner(out, *RUNS[run])
+    try:
+        wait_for_samples(ros, proc, 300, device=run == 'emulator')
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    print(f'{run}: exit {proc.returncode} {elapsed:.2f} s after SIGINT')
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
+    assert elapsed < 2.0
+    assert group_members(proc.pid) == []
+    no_traceback(out, stdout, stderr)
+    assert 'interrupted by SIGINT' in stderr
+    (by_method,) = json.loads((out / 'metrics.json').read_text())['scenarios'].values()
+    (m,) = by_method.values()
+    assert m['interrupted'] is True and m['interrupted_by'] == 'SIGINT' and m['steps'] > 0
+    bag = read_bag(out / 'bag')
+    assert bag.record.steps > 0
+    if run == 'lockstep':
+        # Lockstep loses nothing: the bag holds what metrics.json covers, up to the last
+        # sample or two that went by while the recorder and the runner stopped together.
+        record = RunRecord.load(out / 'record.npz')
+        n = min(bag.record.steps, record.steps)
+        assert n >= record.steps - 2
+        assert np.array_equal(bag.record.stamp_ns[:n], record.stamp_ns[:n])
+        assert np.all(record.state['method'] == METHOD_CODES.index('tdpa'))
+        assert bag.method == 'tdpa'
+    if run == 'emulator':
+        applied = np.load(out / 'device.npz')['applied']
+        assert applied.size > 0 and applied[-1] == 0
+
+
+def test_sigkill_of_the_runner_stops_every_child_and_the_device_ends_at_zero(tmp_path, ros):
+    out = tmp_path / 'out'
+    proc = start_runner(out, '--device', 'emulator', '--scenario', 'pendulum')
+    try:
+        wait_for_samples(ros, proc, 300, device=True)
+        children = children_of(proc.pid)
+        assert len(children) == 3   # emulator, recorder, the loop's process
+        proc.kill()
+        proc.communicate(timeout=10)
+        alive = wait_until_gone(children, 3.0)
+    finally:
+        for pid in children_of(proc.pid) + group_members(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+    assert alive == []
+    no_traceback(out)
+    # Each child stopped cleanly on its own (parent-death signal): the bag is closed, and
+    # the device's own record ends at zero torque.
+    assert read_bag(out / 'bag').record.steps > 0
+    applied = np.load(out / 'device.npz')['applied']
+    assert applied.size > 0 and applied[-1] == 0
+
+
+def _node(module: str, log: Path, *ros_args: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, '-m', module, *ros_args],
+                            stdout=open(log, 'wb'), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_every_node_executable_and_compose_stop_on_a_signal_to_their_group(
+        tmp_path, ros, signum):
+    rt = ['-p', 'mode:=realtime']
+    # Runs until stopped: a soft wall and no divergence stop, whatever the machine's load.
+    sim = rt + ['-p', 'duration:=0.0', '-p', 'scenario:=wall_800', '-p',
+                'divergence_limit:=1e9', '-p', 'spring_damper.stiffness:=800.0']
+    execs = {
+        'sim_device': ('edcc_ros.nodes.sim_device', '/a', sim),
+        'virtual_environment': ('edcc_ros.nodes.virtual_environment', '/a',
+                                rt + ['-p', 'spring_damper.stiffness:=800.0']),
+        'passivation': ('edcc_ros.nodes.passivation', '/a', rt),
+        'device_driver': ('edcc_ros.nodes.device_driver', '/a',
+                          ['-p', f'port:={tmp_path}/no_such_device']),
+        'recorder': ('edcc_ros.nodes.recorder', '/a', ['-p', f'output_dir:={tmp_path}']),
+        'compose': ('edcc_ros.nodes.compose', '/b', sim),
+    }
+    procs = {}
+    for name, (module, ns, params) in execs.items():
+        extra = ['sim_device', 'virtual_environment', 'passivation'] if name == 'compose' \
+            else []
+        procs[name] = _node(module, tmp_path / f'{name}.log', *extra, '--ros-args',
+                            '-r', f'__ns:={ns}', *params)
+    expected = {(n, '/a') for n in execs if n != 'compose'} | {
+        (n, '/b') for n in ('sim_device', 'virtual_environment', 'passivation')}
+    try:
+        ros.spin_until(lambda: expected <= set(ros.node.get_node_names_and_namespaces())
+                       or any(p.poll() is not None for p in procs.values()), 60,
+                       'every node up')
+        assert all(p.poll() is None for p in procs.values())
+        times = {}
+        for name, p in procs.items():
+            t0 = time.monotonic()
+            os.killpg(p.pid, signum)
+            p.wait(timeout=10)
+            times[name] = time.monotonic() - t0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+    print({n: round(t, 2) for n, t in times.items()})
+    assert {n: p.returncode for n, p in procs.items()} == dict.fromkeys(procs, 0)
+    assert max(times.values()) < 2.0, times
+    no_traceback(tmp_path)
