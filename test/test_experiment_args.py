@@ -116,3 +116,17 @@ def test_the_argument_handling_never_imports_rclpy():
             "run_experiment.build_parameters(run_experiment.parse(['--out', '/nonexistent'])); "
             "print('rclpy' in sys.modules)")
     assert subprocess.check_output([sys.executable, '-c', code], text=True).strip() == 'False'
+
+
+@pytest.mark.timeout(60)
+def test_a_value_out_of_the_declared_range_stops_the_run_before_the_device_starts(tmp_path):
+    # Ranges live in the nodes' descriptors: the node refuses, the runner says why and
+    # exits 2; the device, started last, never ran.
+    out = tmp_path / 'out'
+    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_experiment'), '--out',
+                           str(out), '--quiet', '--param', 'passivation:max_force=-1'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.count('\n') == 1 and 'max_force out of range' in proc.stderr
+    assert 'Traceback' not in (out / 'passivation.log').read_text()
+    assert not (out / 'sim_device.log').exists()

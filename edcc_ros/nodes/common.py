@@ -10,6 +10,7 @@ import threading
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -212,8 +213,9 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         spin_nodes(nodes, stop, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
-        # A rejected parameter at start-up: say why, without a traceback.
+    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        # A rejected parameter at start-up (by a node's check, or by rclpy against the
+        # descriptor's range or type): say why, on one line, without a traceback.
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:

@@ -182,6 +182,23 @@ def _spawn(argv: list[str], log: Path,
                                 stderr=subprocess.STDOUT, preexec_fn=_bind_to_parent())
 
 
+class StartupError(RuntimeError):
+    """Node processes exited before the loop started; ``code`` is 2 if each rejected its
+    parameters (a node exits 2 on that, with one ``error:`` line naming it)."""
+
+    def __init__(self, out: Path, procs: dict[str, 'subprocess.Popen[bytes]'],
+                 crashed: list[str]) -> None:
+        self.code = 2 if all(procs[n].returncode == 2 for n in crashed) else 1
+        reasons = []
+        for name in crashed:
+            log = out / f'{name}.log'
+            lines = [ln for ln in log.read_text(errors='replace').splitlines()
+                     if ln.startswith('error:')] if log.is_file() else []
+            reasons.append(f'{name}: {lines[-1][len("error:"):].strip()}' if lines
+                           else f'{name} exited with {procs[name].returncode}; see {log}')
+        super().__init__('; '.join(reasons))
+
+
 class Interrupted(Exception):
     """SIGINT or SIGTERM reached the runner: a terminal's Ctrl-C or a supervisor's stop."""
 
@@ -217,7 +234,8 @@ def _wait_for_path(path: Path, deadline: float, stop: StopSignal) -> None:
 
 
 def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
-                    procs: dict[str, 'subprocess.Popen[bytes]'], stop: StopSignal) -> None:
+                    procs: dict[str, 'subprocess.Popen[bytes]'], stop: StopSignal,
+                    out: Path) -> None:
     """Until the observers subscribe to passivation/state and the loop's nodes to joint_states.
 
     The recorder subscribes to a topic only once it sees a publisher, so it joins
@@ -227,8 +245,7 @@ def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
         stop.check()
         crashed = [n for n, p in procs.items() if p.poll() is not None]
         if crashed:
-            raise RuntimeError(f'node(s) {", ".join(crashed)} exited during start-up; see '
-                               f'{", ".join(n + ".log" for n in crashed)}')
+            raise StartupError(out, procs, crashed)
         if (node.count_subscribers('passivation/state') >= observers
                 and node.count_subscribers('joint_states') >= 3
                 and node.count_publishers('effort_command') >= 1):
@@ -346,7 +363,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
                     [s for s in graph if s.name == device_node]:
                 if spec.name == device_node and not hardware:
                     _wait_for_graph(executor, collector.node, observers, deadline, procs,
-                                    stop)
+                                    stop, out)
                 node = spec.load_class()()
                 composed.append(node)
                 executor.add_node(node)
@@ -362,7 +379,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
                     start_group(group)
             if not hardware and len(device_group) == 1:
                 _wait_for_graph(executor, collector.node, observers, deadline, procs,
-                                    stop)
+                                    stop, out)
             device = start_group(device_group)
         # Looked up once: this loop runs once per callback.
         device_obj = next((n for n in composed if n.get_name() == device_node), None)
@@ -495,6 +512,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         doc, interrupted = run(args)
+    except StartupError as exc:
+        print(f'run_experiment: error: {exc}', file=sys.stderr)
+        return exc.code
     except (RuntimeError, TimeoutError) as exc:
         # The nodes are stopped and their logs kept; the cause is in them.
         print(f'run_experiment: error: {exc}', file=sys.stderr)
