@@ -18,7 +18,8 @@ def args(tmp_path, *argv):
 @pytest.mark.parametrize('text,value', [
     ('tdpa', 'tdpa'), ('2.5', 2.5), ('3', 3), ('true', True), ('False', False),
     ('-1e-3', '-1e-3'), ('-1.5e-3', -1.5e-3), ('[1, 2]', [1, 2]), ('', ''),
-    ('a: b', 'a: b'), ('[1, x]', '[1, x]'), ('null', 'null'), ("'7'", '7'), ('~', '~'), ('t', 't'), ('f', 'f')])
+    ('a: b', 'a: b'), ('[1, x]', '[1, x]'), ('null', 'null'), ("'7'", '7'), ('~', '~'),
+    ('t', 't'), ('f', 'f')])
 def test_param_values_are_read_as_ros2_param_set_reads_them(text, value):
     got = parse_value(text)
     assert got == value and type(got) is type(value)
