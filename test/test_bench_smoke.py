@@ -5,6 +5,8 @@ import math
 import subprocess
 import sys
 
+import pytest
+
 from graph_helpers import ROOT
 
 TOP = ('ring_floor_steps_per_s', 'lockstep_steps_per_s', 'lockstep_ratio_to_floor',
@@ -16,6 +18,7 @@ def _finite(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+@pytest.mark.timeout(240)
 def test_bench_loop_smoke_writes_every_field_finite(tmp_path):
     out = tmp_path / 'bench.json'
     proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'bench_loop'), '--out',

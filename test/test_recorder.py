@@ -122,6 +122,7 @@ def test_rejects_a_bad_parameter_with_a_reason(tmp_path: Path) -> None:
     assert not (tmp_path / 'bad').exists()
 
 
+@pytest.mark.timeout(240)
 def test_realtime_1khz_30s_no_drops_and_cpu_reported(tmp_path: Path,
                                                     probe: StatusProbe) -> None:
     """Four streams at 1 kHz in real time for 30 s, every message in the bag.
