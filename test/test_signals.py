@@ -115,32 +115,35 @@ RUNS = {
     'realtime': ['--scenario', 'wall_800', '--mode', 'realtime'],
     'composed': ['--scenario', 'wall_800', '--mode', 'realtime', '--composed'],
     'emulator': ['--device', 'emulator', '--scenario', 'pendulum'],
+    # A supervisor's stop.
+    'realtime-sigterm': ['--scenario', 'wall_800', '--mode', 'realtime'],
 }
 
 
 @pytest.mark.parametrize('run', RUNS)
 def test_ctrl_c_to_the_group_of_run_experiment_ends_it_cleanly(tmp_path, ros, run):
     out = tmp_path / 'out'
+    signum = signal.SIGTERM if run.endswith('sigterm') else signal.SIGINT
     proc = start_runner(out, *RUNS[run])
     try:
         wait_for_samples(ros, proc, 300, device=run == 'emulator')
         t0 = time.monotonic()
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, signum)
         stdout, stderr = proc.communicate(timeout=30)
         elapsed = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.communicate()
-    print(f'{run}: exit {proc.returncode} {elapsed:.2f} s after SIGINT')
+    print(f'{run}: exit {proc.returncode} {elapsed:.2f} s after {signum.name}')
     assert proc.returncode == EXIT_INTERRUPTED, stderr
     assert elapsed < 2.0
     assert group_members(proc.pid) == []
     no_traceback(out, stdout, stderr)
-    assert 'interrupted by SIGINT' in stderr
+    assert f'interrupted by {signum.name}' in stderr
     (by_method,) = json.loads((out / 'metrics.json').read_text())['scenarios'].values()
     (m,) = by_method.values()
-    assert m['interrupted'] is True and m['interrupted_by'] == 'SIGINT' and m['steps'] > 0
+    assert m['interrupted'] is True and m['interrupted_by'] == signum.name and m['steps'] > 0
     bag = read_bag(out / 'bag')
     assert bag.record.steps > 0
     if run == 'lockstep':
