@@ -37,8 +37,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             # A bag is never overwritten: a new demo replaces the old run as a whole.
             import shutil
             shutil.rmtree(run_dir)
-        run_experiment.main(['--scenario', args.scenario, '--method', method, '--out',
-                             str(run_dir), '--quiet'])
+        code = run_experiment.main(['--scenario', args.scenario, '--method', method, '--out',
+                                    str(run_dir), '--quiet'])
+        if code:
+            # It said why on one line (2: argument, 130: interrupted, 1: failed run).
+            return code
         bags.append(run_dir / 'bag')
     print('== 3/3 analyze_bag on the bags just recorded', flush=True)
     analyze_bag.main([*map(str, bags), '--out', str(args.out / 'graph')])
