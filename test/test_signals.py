@@ -19,11 +19,9 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import JointState
 
 from graph_helpers import ROOT, RosClient
 from edcc_ros.core.records import METHOD_CODES, RunRecord
-from edcc_ros.nodes.common import REALTIME_QOS
 from edcc_ros.tools.analyze_bag import read_bag
 from edcc_ros.tools.run_experiment import EXIT_INTERRUPTED
 
@@ -83,22 +81,25 @@ def start_runner(out: Path, *args: str) -> subprocess.Popen[str]:
 
 
 def wait_for_samples(ros: RosClient, proc: subprocess.Popen[str], n: int,
-                     device: bool = False) -> None:
-    """Until ``n`` loop samples went by and the recorder has written some (its status says
-    so); with a device, until it moves too (the emulator holds it until the loop is closed)."""
-    seen, positions, recorded = [], set(), []
+                     emulator_log: Path | None = None) -> None:
+    """Until the recorder reports ``n`` samples written (with the emulator: ``n`` more after
+    it released the device). Only the recorder's status is watched: a subscriber of the
+    loop's topics would count among the observers the loop waits for, and could let it start
+    before the runner's own."""
+    recorded = [0]
 
     def on_status(msg: DiagnosticArray) -> None:
         recorded[:] = [int(kv.value) for st in msg.status for kv in st.values
                        if kv.key == 'messages /joint_states']
-    ros.node.create_subscription(JointState, 'passivation/state',
-                                 lambda m: seen.append(1), REALTIME_QOS)
-    ros.node.create_subscription(JointState, 'joint_states',
-                                 lambda m: positions.add(m.position[0]), REALTIME_QOS)
     ros.node.create_subscription(DiagnosticArray, 'recorder/status', on_status, 10)
-    ros.spin_until(lambda: proc.poll() is not None or (
-        len(seen) >= n and recorded and recorded[0] > 0
-        and (not device or len(positions) > 1)), 60, f'{n} samples, recorded')
+    start = 0
+    if emulator_log is not None:
+        ros.spin_until(lambda: proc.poll() is not None or (
+            emulator_log.is_file() and 'released' in emulator_log.read_text()), 60,
+            'the emulator released')
+        start = recorded[0]
+    ros.spin_until(lambda: proc.poll() is not None or recorded[0] >= start + n, 60,
+                   f'{n} samples recorded')
     assert proc.poll() is None, proc.communicate()
 
 
@@ -126,7 +127,8 @@ def test_ctrl_c_to_the_group_of_run_experiment_ends_it_cleanly(tmp_path, ros, ru
     signum = signal.SIGTERM if run.endswith('sigterm') else signal.SIGINT
     proc = start_runner(out, *RUNS[run])
     try:
-        wait_for_samples(ros, proc, 300, device=run == 'emulator')
+        wait_for_samples(ros, proc, 300,
+                         out / 'emulator.log' if run == 'emulator' else None)
         t0 = time.monotonic()
         os.killpg(proc.pid, signum)
         stdout, stderr = proc.communicate(timeout=30)
@@ -164,7 +166,7 @@ def test_sigkill_of_the_runner_stops_every_child_and_the_device_ends_at_zero(tmp
     out = tmp_path / 'out'
     proc = start_runner(out, '--device', 'emulator', '--scenario', 'pendulum')
     try:
-        wait_for_samples(ros, proc, 300, device=True)
+        wait_for_samples(ros, proc, 300, out / 'emulator.log')
         children = children_of(proc.pid)
         assert len(children) == 3   # emulator, recorder, the loop's process
         proc.kill()

@@ -369,6 +369,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def release(*_: object) -> None:
         emu.hold = False
+        print('released: the plant runs', flush=True)
     signal.signal(signal.SIGUSR1, release)
     try:
         # Before its thread starts, which inherits it: a device keeps its own clock, so the

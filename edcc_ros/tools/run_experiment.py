@@ -106,7 +106,7 @@ def cpu_seconds(pid: int) -> float:
 #: Exit status of a run cut short by SIGINT or SIGTERM (the shell's 128 + SIGINT): not 0,
 #: so a script does not take its partial metrics.json for a complete run.
 EXIT_INTERRUPTED = 130
-#: SCHED_FIFO priority of that process unless EDCC_ROS_RT_PRIORITY is set (0 turns it off).
+#: SCHED_FIFO priority of the device driver's process unless EDCC_ROS_RT_PRIORITY is set (0: off).
 HARDWARE_RT_PRIORITY = 20
 
 
@@ -379,7 +379,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
                     start_group(group)
             if not hardware and len(device_group) == 1:
                 _wait_for_graph(executor, collector.node, observers, deadline, procs,
-                                    stop, out)
+                                stop, out)
             device = start_group(device_group)
         # Looked up once: this loop runs once per callback.
         device_obj = next((n for n in composed if n.get_name() == device_node), None)
@@ -438,6 +438,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
             stop.check()
     except Interrupted as exc:
         interrupted = str(exc)
+        _take_what_arrived(executor, collector)
     finally:
         # The emulator last: it stands for the device, which sees the driver's last zero.
         _stop_processes({n: p for n, p in procs.items() if p is not emulator})
@@ -452,6 +453,18 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
                           if cpu_last else math.nan) for name in pids}
     doc = write_metrics(args, collector, time.monotonic() - t0, cpu_percent, interrupted)
     return doc, interrupted
+
+
+def _take_what_arrived(executor: Any, collector: Collector, budget_s: float = 0.3) -> None:
+    """After an interrupt: hand the collector the samples already queued for it (a loaded
+    machine can leave this process hundreds behind), until a spin brings nothing new or
+    ``budget_s`` is spent, so metrics.json covers what reached the runner."""
+    give_up = time.monotonic() + budget_s
+    while time.monotonic() < give_up:
+        before = len(collector.states) + len(collector.joint_states)
+        executor.spin_once(timeout_sec=0.01)
+        if len(collector.states) + len(collector.joint_states) == before:
+            return
 
 
 def _stop_processes(procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
