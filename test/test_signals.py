@@ -110,14 +110,16 @@ def no_traceback(out: Path, *texts: str) -> None:
         assert 'Traceback' not in log.read_text(), log.name
 
 
+#: Real time on a loaded machine can diverge (late commands) and end the run by itself.
+NO_END = ['--param', 'sim_device:divergence_limit=1e9']
 RUNS = {
     # TDPA through --param, as ros2 param set would read the value.
     'lockstep': ['--scenario', 'wall_800', '--param', 'passivation:method=tdpa'],
-    'realtime': ['--scenario', 'wall_800', '--mode', 'realtime'],
-    'composed': ['--scenario', 'wall_800', '--mode', 'realtime', '--composed'],
+    'realtime': ['--scenario', 'wall_800', '--mode', 'realtime', *NO_END],
+    'composed': ['--scenario', 'wall_800', '--mode', 'realtime', '--composed', *NO_END],
     'emulator': ['--device', 'emulator', '--scenario', 'pendulum'],
     # A supervisor's stop.
-    'realtime-sigterm': ['--scenario', 'wall_800', '--mode', 'realtime'],
+    'realtime-sigterm': ['--scenario', 'wall_800', '--mode', 'realtime', *NO_END],
 }
 
 
@@ -175,7 +177,7 @@ def test_sigkill_of_the_runner_stops_every_child_and_the_device_ends_at_zero(tmp
     finally:
         for pid in children_of(proc.pid) + group_members(proc.pid):
             os.kill(pid, signal.SIGKILL)
-    assert alive == []
+    assert alive == [], [Path(f'/proc/{p}/cmdline').read_bytes() for p in alive]
     no_traceback(out)
     # Each child stopped cleanly on its own (parent-death signal): the bag is closed, and
     # the device's own record ends at zero torque.

@@ -473,10 +473,13 @@ def _stop_processes(procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
     for name, p in procs.items():
+        # The recorder may still be writing what it has queued.
+        timeout = 30.0 if name == 'recorder' else 5.0
         try:
-            # The recorder may still be writing what it has queued.
-            p.wait(timeout=30.0 if name == 'recorder' else 5.0)
+            p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
+            print(f'run_experiment: {name} did not stop within {timeout:g} s of SIGTERM; '
+                  'killed', file=sys.stderr)
             p.kill()
             p.wait()
 
