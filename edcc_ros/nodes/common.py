@@ -22,6 +22,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 # Re-exported: the nodes' run() and the tools use them from here.
 from edcc_ros.realtime import apply_realtime_priority, realtime_priority  # noqa: F401
+from edcc_ros.stopflag import StopFlag
 
 MODES = ('lockstep', 'realtime')
 
@@ -166,7 +167,7 @@ class GraphNode(Node):
         """Called once before the node is destroyed (publish a last zero command, close files)."""
 
 
-def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event,
+def spin_nodes(nodes: Sequence[GraphNode], stop: 'StopFlag | threading.Event',
                executor_kind: str | None = None) -> None:
     """Spin ``nodes`` on one executor until ``stop`` is set, a node finishes, or shutdown."""
     executor = make_executor(executor_kind)
@@ -199,12 +200,9 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         return 2
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-
-    def _handler(signum: int, frame: object) -> None:
-        stop.set()
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
+    stop = StopFlag()
+    signal.signal(signal.SIGINT, stop.set)
+    signal.signal(signal.SIGTERM, stop.set)
     nodes: list[GraphNode] = []
     code = 0
     try:

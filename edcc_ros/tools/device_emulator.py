@@ -45,6 +45,7 @@ from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_c
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
 from edcc_ros.realtime import apply_realtime_priority
+from edcc_ros.stopflag import StopFlag
 
 
 @dataclass(frozen=True)
@@ -363,13 +364,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     conv = conversion_for(resolution, max_effort)
     emu = DeviceEmulator(sc.make_plant(), conv, args.link or None, args.watchdog_ms,
                          hold=args.hold)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # Plain attributes only in the handlers (no lock, no print): a second signal may
+    # arrive inside the first handler (see edcc_ros.stopflag).
+    stop = StopFlag()
+    signal.signal(signal.SIGINT, stop.set)
+    signal.signal(signal.SIGTERM, stop.set)
 
     def release(*_: object) -> None:
         emu.hold = False
-        print('released: the plant runs', flush=True)
     signal.signal(signal.SIGUSR1, release)
     try:
         # Before its thread starts, which inherits it: a device keeps its own clock, so the
@@ -390,8 +392,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         flush=True)
     emu.start()
     try:
-        while not stop.wait(0.2):
-            pass
+        held = emu.hold
+        while not stop.is_set():
+            time.sleep(0.05)
+            if held and not emu.hold:
+                held = False
+                print('released: the plant runs', flush=True)
         # A device outlives its host: a Ctrl-C to the terminal's process group, or the death
         # of its parent, reaches the driver and this emulator at once. Keep sampling until
         # the record ends at zero torque (the driver's last command, or the watchdog once
