@@ -116,7 +116,7 @@ def read_log(path):
             for t, tm, q, e, c, at, late in (r.split(',') for r in rows)]
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sample(
         tmp_path, procs, ros):
     diag = Diagnostics(ros)
@@ -186,7 +186,7 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     assert not active(rec[-1])                        # zero torque on shutdown
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_unplugging_the_pty_reports_the_fault_and_reconnects_disabled(emulator, procs, ros):
     diag = Diagnostics(ros)
     procs.controller()
@@ -251,7 +251,7 @@ def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
     assert 'decoding must be 1, 2 or 4' in log and 'Traceback' not in log
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     """driver + emulator + the real virtual_environment and passivation, in real time.
 

@@ -34,14 +34,14 @@ def assert_matches_core(out, metrics, scenario, method):
 
 
 @pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_wall_18k_through_separate_processes_equals_the_core(tmp_path, method):
     metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', method)
     assert_matches_core(tmp_path, metrics, 'wall_18k', method)
     assert metrics['timing']['late_commands'] == '0'
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_composed_graph_in_one_process_equals_the_core(tmp_path):
     metrics = run_experiment(tmp_path, '--scenario', 'pendulum', '--method', 'edcc',
                              '--composed', '--duration', '1.0')

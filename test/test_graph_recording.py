@@ -13,7 +13,7 @@ SAME = ('max_position_m', 'final_position_m', 'min_energy_j', 'max_energy_j',
         'passivation_samples', 'diverged', 'steps', 'symmetry_index')
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_a_recorded_lockstep_run_is_complete_and_its_bag_gives_its_metrics(tmp_path):
     run = run_experiment(tmp_path / 'run', '--scenario', 'wall_800', '--method', 'tdpa',
                          '--storage', 'sqlite3')

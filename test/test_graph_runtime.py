@@ -62,7 +62,7 @@ def test_switch_from_tdpa_to_edcc_mid_run_through_the_parameter_service(tmp_path
     assert np.max(np.abs(fd)) <= cap + 1e-9
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_realtime_run_of_5_s_at_1_khz_reports_its_late_commands(tmp_path):
     m = run_experiment(tmp_path, '--scenario', 'wall_800', '--method', 'edcc', '--mode',
                        'realtime', '--duration', '5.0', timeout=60)
@@ -157,7 +157,7 @@ def test_bad_messages_are_dropped_counted_and_never_crash(ros):
             n.destroy_node()
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_run_experiment_drives_the_real_driver_against_the_emulator(tmp_path):
     m = run_experiment(tmp_path, '--device', 'emulator', '--scenario', 'pendulum',
                        '--method', 'edcc', '--duration', '1.0', timeout=120)

@@ -10,7 +10,7 @@ from graph_helpers import run_experiment
 from test_graph_lockstep import assert_matches_core
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_nodes_grouped_in_one_process_still_equal_the_core(tmp_path):
     metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', 'edcc',
                              '--group', 'virtual_environment,passivation')
@@ -22,7 +22,7 @@ def test_nodes_grouped_in_one_process_still_equal_the_core(tmp_path):
                                            'runner', 'recorder'}
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(90)
 def test_the_single_threaded_executor_fallback_still_equals_the_core(tmp_path, monkeypatch):
     monkeypatch.setenv('EDCC_ROS_EXECUTOR', 'single')
     metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', 'tdpa')
