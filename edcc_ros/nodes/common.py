@@ -223,4 +223,9 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
             finally:
                 n.destroy_node()
         rclpy.try_shutdown()
+        # Done and closed: a late second signal (ros2 launch forwards the terminal's SIGINT)
+        # must not find Python's finalization, which puts SIG_DFL back, and end a clean
+        # exit as 'killed by SIGINT'. Ignored signals stay ignored through finalization.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return code

@@ -417,6 +417,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             np.savez(args.record, counts=np.array(emu.sample_counts),
                      applied=np.array(emu.sample_applied), position=np.array(xs),
                      energy=np.array(energy))
+        # A late second signal must not end the clean exit (see nodes.common.run).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         print(f'received {len(emu.records)} commands, {emu.handshakes} handshakes, '
               f'{emu.watchdog_trips} watchdog trips, {emu.missed} samples without a timed '
               f'command, {emu.late} timed commands too late', flush=True)
