@@ -37,6 +37,8 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.publisher import Publisher
 from rclpy.serialization import serialize_message
 
+from edcc_ros.stopflag import StopFlag
+
 #: Environment variable: ``0`` turns the in-process transport off for this process.
 ENV = 'EDCC_ROS_INPROCESS'
 #: Serialized messages a lockstep cycle may hold for DDS before they are written.
@@ -181,7 +183,13 @@ class _Thread(threading.local):
 
 
 _thread = _Thread()
-_interrupted = threading.Event()
+# Set from signal handlers: no lock (edcc_ros/stopflag.py).
+_interrupted = StopFlag()
+
+
+def interrupted() -> bool:
+    """Whether this process was asked to stop by a signal (:func:`interrupt`)."""
+    return _interrupted.is_set()
 
 
 def interrupt() -> None:

@@ -7,10 +7,12 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -23,6 +25,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 # Re-exported: the nodes' run() and the tools use them from here.
 from edcc_ros.realtime import apply_realtime_priority, realtime_priority  # noqa: F401
 from edcc_ros import transport
+from edcc_ros.stopflag import StopFlag
 
 MODES = ('lockstep', 'realtime')
 
@@ -63,8 +66,13 @@ def observer_qos(mode: str) -> QoSProfile:
     return LOCKSTEP_QOS if mode == 'lockstep' else OBSERVER_QOS
 
 
-#: How long a node being destroyed waits for reliable observers to acknowledge its samples.
+#: How long a node being destroyed waits for reliable observers to acknowledge its samples
+#: at the end of a run [s], over all its publishers.
 ACK_TIMEOUT_S = 2.0
+#: The same after SIGINT or SIGTERM [s]. A terminal or a supervisor signals the whole group,
+#: so the recorder is closing at that moment too and a longer wait would only run out: the
+#: process must be gone within 2 s of the signal, and the bag keeps what reached the recorder.
+SIGNAL_ACK_TIMEOUT_S = 0.3
 
 #: Executors a process may spin its nodes on; chosen per process with ``EDCC_ROS_EXECUTOR``.
 EXECUTORS = ('single', 'events')
@@ -225,10 +233,15 @@ class GraphNode(Node):
         transport.detach(self)
         # A reliable observer (the recorder) may not have every sample yet: its publisher's
         # history has them until it acknowledges, so wait for that (bounded) before it goes.
+        budget = SIGNAL_ACK_TIMEOUT_S if transport.interrupted() else ACK_TIMEOUT_S
+        give_up = time.monotonic() + budget
         for pub in list(self.publishers):
+            left = give_up - time.monotonic()
+            if left <= 0.0:
+                break
             if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 try:
-                    pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+                    pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
                 except Exception:  # noqa: BLE001 - a context already shut down: nothing to wait
                     break
         super().destroy_node()
@@ -237,7 +250,7 @@ class GraphNode(Node):
         """Called once before the node is destroyed (publish a last zero command, close files)."""
 
 
-def spin_nodes(nodes: Sequence[GraphNode], stop: threading.Event,
+def spin_nodes(nodes: Sequence[GraphNode], stop: 'StopFlag | threading.Event',
                executor_kind: str | None = None) -> None:
     """Spin ``nodes`` on one executor until ``stop`` is set, a node finishes, or shutdown."""
     executor = make_executor(executor_kind)
@@ -270,9 +283,11 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         return 2
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
+    stop = StopFlag()
 
     def _handler(signum: int, frame: object) -> None:
+        # Plain attribute writes only (edcc_ros/stopflag.py): a nested signal must not wait
+        # on a lock its outer call holds.
         stop.set()
         transport.interrupt()
     signal.signal(signal.SIGINT, _handler)
@@ -285,8 +300,9 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         spin_nodes(nodes, stop, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
-        # A rejected parameter at start-up: say why, without a traceback.
+    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        # A rejected parameter at start-up (by a node's check, or by rclpy against the
+        # descriptor's range or type): say why, on one line, without a traceback.
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:
@@ -299,4 +315,9 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
             for n in nodes:
                 n.destroy_node()
             rclpy.try_shutdown()
+            # Done and closed: a late second signal (ros2 launch forwards the terminal's
+            # SIGINT) must not find Python's finalization, which puts SIG_DFL back, and end a
+            # clean exit as 'killed by SIGINT'. Ignored signals stay ignored through it.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return code

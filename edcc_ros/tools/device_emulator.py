@@ -12,7 +12,8 @@ Usage::
 
     device_emulator [--scenario pendulum] [--link /tmp/edcc_device] [--log commands.csv]
 
-It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM.
+It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM
+(and then until its record ends at zero torque, at most 1 s).
 With ``EDCC_ROS_RT_PRIORITY=N`` it runs under SCHED_FIFO N, as a device keeps its own clock
 (``run_experiment`` asks for 30, above the loop's 20).
 The port is a symlink (``--link``) to the current pty, so it can "come back" under the same
@@ -45,6 +46,7 @@ from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_c
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
 from edcc_ros.realtime import apply_realtime_priority
+from edcc_ros.stopflag import StopFlag
 
 
 @dataclass(frozen=True)
@@ -354,9 +356,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     conv = conversion_for(resolution, max_effort)
     emu = DeviceEmulator(sc.make_plant(), conv, args.link or None, args.watchdog_ms,
                          hold=args.hold)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # Plain attributes only in the handlers (no lock, no print): a second signal may
+    # arrive inside the first handler (see edcc_ros.stopflag).
+    stop = StopFlag()
+    signal.signal(signal.SIGINT, stop.set)
+    signal.signal(signal.SIGTERM, stop.set)
 
     def release(*_: object) -> None:
         emu.hold = False
@@ -380,8 +384,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         flush=True)
     emu.start()
     try:
-        while not stop.wait(0.2):
-            pass
+        held = emu.hold
+        while not stop.is_set():
+            time.sleep(0.05)
+            if held and not emu.hold:
+                held = False
+                print('released: the plant runs', flush=True)
+        # A device outlives its host: a Ctrl-C to the terminal's process group, or the death
+        # of its parent, reaches the driver and this emulator at once. Keep sampling until
+        # the record ends at zero torque (the driver's last command, or the watchdog once
+        # commands stop), at most 1 s.
+        give_up = time.monotonic() + 1.0
+        while (not emu.hold and emu.sample_applied and emu.sample_applied[-1] != 0
+               and time.monotonic() < give_up):
+            time.sleep(0.005)
     finally:
         emu.stop()
         if args.log:
@@ -393,6 +409,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             np.savez(args.record, counts=np.array(emu.sample_counts),
                      applied=np.array(emu.sample_applied), position=np.array(xs),
                      energy=np.array(energy))
+        # A late second signal must not end the clean exit (see nodes.common.run).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         print(f'received {len(emu.records)} commands, {emu.handshakes} handshakes, '
               f'{emu.watchdog_trips} watchdog trips, {emu.missed} samples without a timed '
               f'command, {emu.late} timed commands too late', flush=True)

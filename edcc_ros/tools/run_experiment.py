@@ -28,15 +28,15 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.records import build_record
-from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
                             scenario_parameters, use_hardware, use_timed_commands,
                             write_params_file)
+from edcc_ros.tools.experiment_args import (ArgumentError, check_groups, HARDWARE_GROUP,
+                                            parse)
 
 
 class Collector:
@@ -108,25 +108,18 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-#: The process layout of a real-time run on hardware or the emulator, unless --group is given.
-HARDWARE_GROUP = ('virtual_environment,passivation,device_driver',)
-#: SCHED_FIFO priority of that process unless EDCC_ROS_RT_PRIORITY is set (0 turns it off).
+#: Exit status of a run cut short by SIGINT or SIGTERM (the shell's 128 + SIGINT): not 0,
+#: so a script does not take its partial metrics.json for a complete run.
+EXIT_INTERRUPTED = 130
+#: SCHED_FIFO priority of the device driver's process unless EDCC_ROS_RT_PRIORITY is set (0: off).
 HARDWARE_RT_PRIORITY = 20
 
 
 def process_groups(graph: Sequence[Any], groups: Sequence[str]) -> list[list[Any]]:
     """The processes to start: each ``NODE,NODE`` of ``groups`` together, the rest alone."""
     by_name = {spec.name: spec for spec in graph}
-    result: list[list[Any]] = []
-    placed: set[str] = set()
-    for group in groups:
-        names = [n.strip() for n in group.split(',') if n.strip()]
-        bad = [n for n in names if n not in by_name or n in placed]
-        if bad or not names:
-            raise SystemExit(f'error: --group {group!r}: unknown or repeated node(s) {bad}; '
-                             f'nodes: {", ".join(by_name)}')
-        placed.update(names)
-        result.append([by_name[n] for n in names])
+    result = [[by_name[n] for n in names] for names in check_groups(groups, list(by_name))]
+    placed = {spec.name for group in result for spec in group}
     result.extend([spec] for spec in graph if spec.name not in placed)
     return result
 
@@ -150,26 +143,104 @@ def _subprocess_env() -> dict[str, str]:
     return env
 
 
+#: prctl(2) option: the signal this process gets when its parent dies (Linux only).
+_PR_SET_PDEATHSIG = 1
+
+
+def _bind_to_parent() -> Callable[[], None]:
+    """A ``preexec_fn`` that ties a child to this runner.
+
+    In the child, before it runs Python: SIGINT is ignored until the child installs its own
+    handler (``nodes.common.run`` and the emulator do, first thing), so a Ctrl-C that reaches
+    a child still importing cannot end it with a KeyboardInterrupt traceback (the runner
+    stops it with SIGTERM instead, which also ends a child not yet handling it, silently);
+    and, on Linux, ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` makes the kernel send the child
+    SIGTERM if the runner dies, even by SIGKILL, so it stops cleanly (zero torque, bag
+    closed) instead of running on. Elsewhere there is no parent-death signal: a child of a
+    killed runner runs until stopped.
+    """
+    parent = os.getpid()
+    prctl = None
+    if sys.platform.startswith('linux'):
+        import ctypes
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+
+    def preexec() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if prctl is not None:
+            prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+            if os.getppid() != parent:
+                # The runner died before the prctl: nobody will stop this child.
+                os.kill(os.getpid(), signal.SIGTERM)
+    return preexec
+
+
 def _spawn(argv: list[str], log: Path,
            extra_env: dict[str, str] | None = None) -> 'subprocess.Popen[bytes]':
-    """Start ``python ARGV...`` with this run's environment, output to ``log``."""
+    """Start ``python ARGV...`` with this run's environment, output to ``log``, bound to this
+    process (:func:`_bind_to_parent`)."""
     env = _subprocess_env()
     for key, value in (extra_env or {}).items():
         env.setdefault(key, value)
-    return subprocess.Popen([sys.executable, *argv], env=env,
-                            stdout=open(log, 'wb'), stderr=subprocess.STDOUT)
+    with open(log, 'wb') as out:
+        return subprocess.Popen([sys.executable, *argv], env=env, stdout=out,
+                                stderr=subprocess.STDOUT, preexec_fn=_bind_to_parent())
 
 
-def _wait_for_path(path: Path, deadline: float) -> None:
+class StartupError(RuntimeError):
+    """Node processes exited before the loop started; ``code`` is 2 if each rejected its
+    parameters (a node exits 2 on that, with one ``error:`` line naming it)."""
+
+    def __init__(self, out: Path, procs: dict[str, 'subprocess.Popen[bytes]'],
+                 crashed: list[str]) -> None:
+        self.code = 2 if all(procs[n].returncode == 2 for n in crashed) else 1
+        reasons = []
+        for name in crashed:
+            log = out / f'{name}.log'
+            lines = [ln for ln in log.read_text(errors='replace').splitlines()
+                     if ln.startswith('error:')] if log.is_file() else []
+            reasons.append(f'{name}: {lines[-1][len("error:"):].strip()}' if lines
+                           else f'{name} exited with {procs[name].returncode}; see {log}')
+        super().__init__('; '.join(reasons))
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached the runner: a terminal's Ctrl-C or a supervisor's stop."""
+
+
+class StopSignal:
+    """SIGINT and SIGTERM handlers that only note the signal; the runner polls
+    :meth:`check` between spins and winds the run down itself."""
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._previous = {sig: signal.signal(sig, self._handler)
+                          for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.signum = self.signum or signum
+
+    def check(self) -> None:
+        if self.signum:
+            raise Interrupted(signal.Signals(self.signum).name)
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _wait_for_path(path: Path, deadline: float, stop: StopSignal) -> None:
     """Poll for the emulator's pty link (a file appearing; no event to wait on)."""
     while not path.exists():
+        stop.check()
         if time.monotonic() > deadline:
             raise TimeoutError(f'{path} did not appear')
         time.sleep(0.01)
 
 
 def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
-                    procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
+                    procs: dict[str, 'subprocess.Popen[bytes]'], stop: StopSignal,
+                    out: Path) -> None:
     """Until the observers subscribe to passivation/state and the loop's nodes to joint_states.
 
     The recorder subscribes to a topic only once it sees a publisher, so it joins
@@ -177,9 +248,10 @@ def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
     """
     from edcc_ros.transport import count_subscribers
     while time.monotonic() < deadline:
+        stop.check()
         crashed = [n for n, p in procs.items() if p.poll() is not None]
         if crashed:
-            raise RuntimeError(f'node(s) {crashed} exited during start-up; see their logs')
+            raise StartupError(out, procs, crashed)
         if (count_subscribers(node, 'passivation/state') >= observers
                 and count_subscribers(node, 'joint_states') >= 3
                 and node.count_publishers('effort_command') >= 1):
@@ -205,19 +277,32 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers
     params['passivation']['wait_for_subscribers'] = observers
-    for item in args.param or []:
-        node, _, assignment = item.partition(':')
-        name, _, raw = assignment.partition('=')
-        if not (node and name and raw):
-            raise SystemExit(f'error: --param wants NODE:NAME=VALUE, got {item!r}')
-        params.setdefault(node, {})[name] = json.loads(raw) if raw[0] in '-0123456789tf[' \
-            else raw
+    # Checked by experiment_args.check: (node, name, value) of a node of this run.
+    for node, name, value in args.param:
+        params.setdefault(node, {})[name] = value
     return params
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Run the experiment; return the metrics document and, if a SIGINT or SIGTERM cut the
+    run short, the signal's name ('' for a complete run).
+
+    Every path out stops the nodes with SIGTERM (each publishes its last zero command and
+    closes its files), the emulator after them (a device outlives its host), and a run that
+    ends or is interrupted writes metrics.json for what was collected (:func:`write_metrics`).
+    """
+    stop = StopSignal()
+    try:
+        return _run(args, stop)
+    finally:
+        stop.restore()
+
+
+def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], str]:
     import rclpy
-    from edcc_ros.nodes.common import apply_realtime_priority, executor_kind, make_executor
+    from rclpy.signals import SignalHandlerOptions
+    from edcc_ros import transport
+    from edcc_ros.nodes.common import apply_realtime_priority, make_executor
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -229,7 +314,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.composed:
         # The nodes run here: this process gets their priority (the observers share it).
         apply_realtime_priority()
-    rclpy.init(args=['--ros-args', '--params-file', str(params_file)])
+    # rclpy's own handlers would raise ExternalShutdownException out of the spin: this
+    # runner winds down itself (StopSignal).
+    rclpy.init(args=['--ros-args', '--params-file', str(params_file)],
+               signal_handler_options=SignalHandlerOptions.NO)
     collector = Collector(args.mode)
     executor = make_executor()
     executor.add_node(collector.node)
@@ -258,6 +346,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     emulator: subprocess.Popen[bytes] | None = None
     released = math.inf
+    interrupted = ''
+    pids: dict[str, int] = {'runner': os.getpid()}
+    cpu_start: dict[str, float] = {}
+    cpu_last: dict[str, float] = {}
+    cpu_t0 = cpu_at = 0.0
     try:
         if args.device == 'emulator':
             # Held still until the loop is closed, then released (SIGUSR1).
@@ -266,7 +359,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                '--record', str(out / 'device.npz')], out / 'emulator.log',
                               {'EDCC_ROS_RT_PRIORITY': str(HARDWARE_RT_PRIORITY + 10)})
             procs['emulator'] = emulator
-            _wait_for_path(out / 'device', deadline)
+            _wait_for_path(out / 'device', deadline, stop)
         if not args.no_bag:
             procs['recorder'] = _spawn([
                 '-m', 'edcc_ros.nodes.recorder', '--ros-args', '-p', f'output_dir:={out}',
@@ -276,7 +369,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for spec in [s for s in graph if s.name != device_node] + \
                     [s for s in graph if s.name == device_node]:
                 if spec.name == device_node and not hardware:
-                    _wait_for_graph(executor, collector.node, observers, deadline, procs)
+                    _wait_for_graph(executor, collector.node, observers, deadline, procs,
+                                    stop, out)
                 node = spec.load_class()()
                 composed.append(node)
                 executor.add_node(node)
@@ -291,18 +385,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if group is not device_group:
                     start_group(group)
             if not hardware and len(device_group) == 1:
-                _wait_for_graph(executor, collector.node, observers, deadline, procs)
+                _wait_for_graph(executor, collector.node, observers, deadline, procs,
+                                stop, out)
             device = start_group(device_group)
         # Looked up once: this loop runs once per callback.
         device_obj = next((n for n in composed if n.get_name() == device_node), None)
         last_report = t0
-        pids = {name: p.pid for name, p in procs.items()}
-        pids['runner'] = os.getpid()
-        cpu_start: dict[str, float] = {}
-        cpu_last: dict[str, float] = {}
-        cpu_t0 = cpu_at = 0.0
+        pids.update({name: p.pid for name, p in procs.items()})
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+            # Before the checks below: a Ctrl-C reaches the nodes too, and a node that
+            # stopped for it must not read as the end of the run or as a crash.
+            stop.check()
             if collector.arrivals and time.monotonic() - cpu_at > 0.25:
                 # CPU use from the first closed-loop sample to the last reading while every
                 # process was still alive (the device exits at the end).
@@ -348,6 +442,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         while ((len(collector.states) < steps or collector.timing.get('finished') != '1')
                and time.monotonic() < drain_until and not hardware):
             executor.spin_once(timeout_sec=0.02)
+            stop.check()
+    except Interrupted as exc:
+        interrupted = str(exc)
+        # The composed nodes then wait for acknowledgements only briefly (GraphNode.destroy_node):
+        # the recorder got the same signal and is closing.
+        transport.interrupt()
+        _take_what_arrived(executor, collector)
     finally:
         # The loop first, the recorder last: a loop node waits (bounded) until the recorder
         # has acknowledged its samples before it goes (GraphNode.destroy_node), and the
@@ -360,20 +461,44 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         order = [n for n in procs if n not in ('emulator', 'recorder')] + [
             n for n in ('emulator', 'recorder') if n in procs]
         for name in order:
-            p = procs[name]
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=30.0 if name == 'recorder' else 10.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            # SIGTERM: a child ignores SIGINT until its own handler is in (_bind_to_parent).
+            _stop_processes({name: procs[name]})
         collector.node.destroy_node()
         rclpy.try_shutdown()
     cpu = {name: (100.0 * (cpu_last[name] - cpu_start[name]) / (cpu_at - cpu_t0)
                   if cpu_last else math.nan) for name in pids}
-    return write_metrics(out, args, collector, wall_time_s=time.monotonic() - t0,
-                         cpu_percent=cpu)
+    doc = write_metrics(out, args, collector, wall_time_s=time.monotonic() - t0,
+                        cpu_percent=cpu, interrupted=interrupted)
+    return doc, interrupted
+
+
+def _take_what_arrived(executor: Any, collector: Collector, budget_s: float = 0.3) -> None:
+    """After an interrupt: hand the collector the samples already queued for it (a loaded
+    machine can leave this process hundreds behind), until a spin brings nothing new or
+    ``budget_s`` is spent, so metrics.json covers what reached the runner."""
+    give_up = time.monotonic() + budget_s
+    while time.monotonic() < give_up:
+        before = len(collector.states) + len(collector.joint_states)
+        executor.spin_once(timeout_sec=0.01)
+        if len(collector.states) + len(collector.joint_states) == before:
+            return
+
+
+def _stop_processes(procs: dict[str, 'subprocess.Popen[bytes]']) -> None:
+    """SIGTERM to each live process, then wait for all; kill what does not stop in time."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for name, p in procs.items():
+        # The recorder may still be writing what it has queued.
+        timeout = 30.0 if name == 'recorder' else 5.0
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            print(f'run_experiment: {name} did not stop within {timeout:g} s of SIGTERM; '
+                  'killed', file=sys.stderr)
+            p.kill()
+            p.wait()
 
 
 def complete_record(out: Path, args: argparse.Namespace, collector: Any) -> tuple[Any, str]:
@@ -414,7 +539,7 @@ def record_gaps(record: Any, args: argparse.Namespace, timing: dict[str, str]) -
 
 def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
                   wall_time_s: float = math.nan, cpu_percent: dict[str, float] | None = None,
-                  interrupted: bool = False) -> dict[str, Any]:
+                  interrupted: str = '') -> dict[str, Any]:
     """Write ``metrics.json`` and ``record.npz`` of the run in ``out``; return the document.
 
     Called at the end of a run, and by an interrupted one (``interrupted``) with what it has.
@@ -432,7 +557,9 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
                                         - record.leading_joint_states)
     # The observer integrates across a gap with the force of its last sample: say so.
     metrics['energy_across_gap'] = None if lost is None else lost > 0
-    metrics['interrupted'] = interrupted
+    metrics['interrupted'] = bool(interrupted)
+    if interrupted:
+        metrics['interrupted_by'] = interrupted
     metrics['wall_time_s'] = wall_time_s
     metrics['mode'] = args.mode
     metrics['samples_published'] = len(collector.joint_states)
@@ -453,66 +580,30 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
     return doc
 
 
-def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='run_experiment', description=__doc__.splitlines()[0])
-    ap.add_argument('--scenario', default='wall_18k', choices=tuple(SCENARIOS))
-    ap.add_argument('--method', default='edcc', choices=METHODS)
-    ap.add_argument('--variant', default='dissipative', choices=VARIANTS)
-    ap.add_argument('--mode', default='lockstep', choices=('lockstep', 'realtime'))
-    ap.add_argument('--command-delay', type=int, default=None, metavar='D',
-                    help='timed commands: the answer to sample k acts over exactly '
-                    '[k+D, k+D+1], zero if late, and the passivation predicts across D '
-                    f'(default {HARDWARE_COMMAND_DELAY} on a device, 0 for sim_device: the '
-                    'newest command by the deadline)')
-    ap.add_argument('--duration', type=float, default=None,
-                    help='run length [s] (default: the scenario\'s)')
-    ap.add_argument('--out', type=Path, required=True, help='output directory')
-    ap.add_argument('--composed', action='store_true',
-                    help='all nodes in this one process, on one executor')
-    ap.add_argument('--group', action='append', metavar='NODE,NODE',
-                    help='run these graph nodes together in one process (repeatable); '
-                    'the others run one per process. Default with --device emulator|serial: '
-                    f'{HARDWARE_GROUP[0]} (--group device_driver runs each node alone)')
-    ap.add_argument('--param', action='append', metavar='NODE:NAME=VALUE',
-                    help='override a node parameter (repeatable)')
-    ap.add_argument('--device', default='sim', choices=('sim', 'emulator', 'serial'),
-                    help='sim: the sim_device node; emulator: device_driver against the '
-                    'device emulator on a pty; serial: device_driver on --port (real time)')
-    ap.add_argument('--port', default='', help='serial port of the device (--device serial)')
-    ap.add_argument('--enable', action='store_true',
-                    help='--device serial: enable the motor at connection (else call '
-                    '~/enable yourself)')
-    ap.add_argument('--no-bag', action='store_true', help='do not record a bag')
-    ap.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'),
-                    help='bag storage format')
-    ap.add_argument('--timeout', type=float, default=600.0, help='give up after [s]')
-    ap.add_argument('--quiet', action='store_true', help='no progress lines')
-    return ap
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    if args.duration is not None and args.duration <= 0:
-        raise SystemExit('error: --duration must be > 0')
-    if args.device == 'serial' and not args.port:
-        raise SystemExit('error: --device serial needs --port')
-    if args.device != 'sim' and args.mode != 'realtime':
-        print('note: a hardware device runs in real time; using --mode realtime',
-              file=sys.stderr)
-        args.mode = 'realtime'
-    if args.device != 'sim' and args.composed:
-        raise SystemExit('error: --composed runs the simulated device only')
-    if args.command_delay is not None and not 0 <= args.command_delay <= TIMED_WINDOW:
-        raise SystemExit(f'error: --command-delay must be 0..{TIMED_WINDOW} samples')
-    if args.command_delay and args.mode != 'realtime':
-        raise SystemExit('error: --command-delay is for --mode realtime (lockstep answers '
-                         'every sample)')
-    doc = run(args)
+    try:
+        args = parse(argv)
+    except ArgumentError as exc:
+        print(f'run_experiment: error: {exc}', file=sys.stderr)
+        return 2
+    try:
+        doc, interrupted = run(args)
+    except StartupError as exc:
+        print(f'run_experiment: error: {exc}', file=sys.stderr)
+        return exc.code
+    except (RuntimeError, TimeoutError) as exc:
+        # The nodes are stopped and their logs kept; the cause is in them.
+        print(f'run_experiment: error: {exc}', file=sys.stderr)
+        return 1
     from edcc_ros.tools.reproduce_paper import table
     print(table(doc['scenarios']))
     m = doc['scenarios'][args.scenario][args.method]
     print(f'\n{m["steps"]} samples in {m["wall_time_s"]:.1f} s; timing: {m["timing"]}')
     print(f'wrote {args.out}/metrics.json')
+    if interrupted:
+        print(f'run_experiment: interrupted by {interrupted} after {m["steps"]} samples; '
+              'metrics.json covers them ("interrupted": true)', file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
