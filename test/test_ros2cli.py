@@ -77,6 +77,26 @@ class Cli:
         return subprocess.run([str(self.ros2), *args], capture_output=True, text=True,
                               env=self.env, cwd=self.workspace, timeout=timeout)
 
+    def param(self, *args: str, attempts: int = 3,
+              timeout: float = 15.0) -> subprocess.CompletedProcess[str]:
+        """``ros2 param ...``, repeated if it hangs, as a user would repeat it.
+
+        Fast DDS drops a service response when the server has not yet matched the new client's
+        reply reader within its ``max_blocking_time`` (100 ms; "failed to send response
+        (timeout)" in the server's log), and ``ros2 param`` then waits forever for it
+        (ros2/rmw_fastrtps#704, ros2/ros2#1253; docs/ros2cli.md). Seen here in about one run of
+        the tier in two on a loaded machine. ``set`` and ``dump`` are idempotent, so a repeat
+        is safe; every attempt that hung is reported if the last one hangs too.
+        """
+        hung = []
+        for _ in range(attempts):
+            try:
+                return self.run('param', *args, timeout=timeout)
+            except subprocess.TimeoutExpired as exc:
+                hung.append(exc)
+        raise AssertionError(f'ros2 param {" ".join(args)}: no answer in {attempts} attempts '
+                             f'of {timeout} s each: {hung}')
+
 
 class Procs:
     """Processes of one test, each in a session of its own (its process group is what a
@@ -213,10 +233,11 @@ def test_ros2_run_starts_each_node_and_ctrl_c_ends_it_cleanly(cli, procs, client
 
 
 def param_set(cli: Cli, value: str) -> subprocess.CompletedProcess[str]:
-    return cli.run('param', 'set', '--no-daemon', '--timeout', '30', '/passivation', 'method',
-                   value)
+    return cli.param('set', '--no-daemon', '--timeout', '10', '/passivation', 'method', value)
 
 
+# Room for Cli.param's repeats (three of 15 s per call at worst).
+@pytest.mark.timeout(300)
 def test_ros2_launch_sim_graph_switch_refuse_rate_and_ctrl_c(cli, procs, client, tmp_path):
     """The simulated graph in real time, at rest before wall_800's wall: on two loaded cores
     a contact under late commands can throw the simulated device past its divergence limit,
@@ -281,7 +302,7 @@ def test_ros2_launch_sim_graph_switch_refuse_rate_and_ctrl_c(cli, procs, client,
 
 def param_dump(cli: Cli, node: str) -> dict:
     """``ros2 param dump`` of ``node``, with its dotted names (it nests them) flat again."""
-    res = cli.run('param', 'dump', '--no-daemon', '--timeout', '30', f'/{node}')
+    res = cli.param('dump', '--no-daemon', '--timeout', '10', f'/{node}')
     assert res.returncode == 0, res
 
     def flat(d: dict, prefix: str = '') -> dict:
@@ -292,6 +313,8 @@ def param_dump(cli: Cli, node: str) -> dict:
     return flat(yaml.safe_load(res.stdout)[f'/{node}']['ros__parameters'])
 
 
+# Room for Cli.param's repeats (three of 15 s per call at worst).
+@pytest.mark.timeout(300)
 def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
         cli, procs, client, tmp_path):
     port = tmp_path / 'device'
