@@ -8,6 +8,7 @@ the device loop does.
 """
 
 from pathlib import Path
+import os
 import random
 import shutil
 import subprocess
@@ -93,6 +94,9 @@ def run_emulator(events):
 def run_sketch(events, tmp_path):
     gxx = shutil.which('g++')
     if gxx is None:
+        # CI's machines have g++: there a missing compiler is a broken set-up, not a reason.
+        if os.environ.get('CI', '').lower() in ('true', '1'):
+            pytest.fail('CI must build the firmware sketch, and there is no g++')
         pytest.skip('no g++ on this machine: the sketch cannot be built')
     exe = tmp_path / 'edcc_device'
     stubs = ROOT / 'test' / 'firmware'
