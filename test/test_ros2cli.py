@@ -331,7 +331,10 @@ def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
     procs.start('launch', ['launch', 'edcc_ros', 'edcc.launch.py', 'device:=driver',
                            f'port:={port}', 'enable:=true'])
     until(lambda: len(samples) > 500 and len(methods) > 500, 60, 'the loop closed', client)
-    assert any(e != 0.0 for e in samples), 'no torque from the enabled loop'
+    # The driver enables itself once connected (enable:=true); the lever then reaches the
+    # wall within about 0.1 s of its fall, and from there the loop holds it with torque.
+    until(lambda: any(e != 0.0 for e in samples), 20, 'torque from the enabled loop', client,
+          show=lambda: procs.log('launch'))
     # The launch's overrides (the Section IV wall, the cap, the timed commands) are what
     # the nodes run with, except what the arguments set.
     given = {'device_driver': {'port': str(port), 'auto_enable': True}}

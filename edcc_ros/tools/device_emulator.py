@@ -230,6 +230,12 @@ class DeviceEmulator:
             pass   # nobody reading, buffer full or unplugged: a UART drops bytes too
 
     def _stop_streaming(self) -> None:
+        if self._streaming and self.sample_applied and self.sample_applied[-1] != 0:
+            # The motor is de-energised now, between two ticks: the record says so with the
+            # last encoder reading (no motion, so no work), or it would end at the torque of
+            # the tick before, which the device no longer applies.
+            self.sample_counts.append(self.sample_counts[-1])
+            self.sample_applied.append(0)
         self._streaming = False
         self._enable = False
         # A new session starts from a zeroed motor: its first SAMPLE must not report the
