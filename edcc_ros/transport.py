@@ -60,7 +60,7 @@ def enabled() -> bool:
 class _Topic:
     """The in-process endpoints of one resolved topic name."""
 
-    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers', 'recent')
+    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers', 'recent', 'filtering')
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -73,6 +73,9 @@ class _Topic:
         #: an in-process subscription (there only while another process publishes the topic
         #: too) recognises them and drops them, so nothing arrives twice
         self.recent: dict[bytes, None] = {}
+        #: whether a filtered DDS reader exists (see :func:`refresh`): only then must a publish
+        #: remember its copy, so the common case does no hashing per sample
+        self.filtering = False
 
 
 class InProcessSubscription:
@@ -219,10 +222,11 @@ class InProcessPublisher(Publisher):
             # A snapshot for the DDS subscribers, taken before anyone can change ``msg``.
             raw = serialize_message(msg)
             th.egress.append((self, raw))
-            recent = topic.recent
-            recent[raw] = None
-            if len(recent) > RECENT:
-                del recent[next(iter(recent))]
+            if topic.filtering:
+                recent = topic.recent
+                recent[raw] = None
+                if len(recent) > RECENT:
+                    del recent[next(iter(recent))]
         if th.active:
             # Published from within a delivery: delivered after it, breadth first (a
             # lockstep cycle stays flat, and no receiver sees a message change under it).
@@ -332,6 +336,9 @@ def refresh(node: Any) -> None:
             if sub.node is not node or sub.dds is not None or not t.publishers:
                 continue
             if node.count_publishers(t.name) > len(t.publishers):
+                # Before the reader exists: a copy written after it can reach it, and must be
+                # known by then (a volatile reader gets nothing written before it).
+                t.filtering = True
                 sub.dds = sub.make_dds(_filtered(t, sub))
 
 
