@@ -141,7 +141,8 @@ def test_ctrl_c_to_the_group_of_run_experiment_ends_it_cleanly(tmp_path, ros, ru
             proc.communicate()
     print(f'{run}: exit {proc.returncode} {elapsed:.2f} s after {signum.name}')
     assert proc.returncode == EXIT_INTERRUPTED, stderr
-    assert elapsed < 2.0
+    # The runner's stderr names a process it had to kill, if one did not stop.
+    assert elapsed < 2.0, stderr
     assert group_members(proc.pid) == []
     no_traceback(out, stdout, stderr)
     assert f'interrupted by {signum.name}' in stderr

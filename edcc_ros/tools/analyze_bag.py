@@ -23,6 +23,7 @@ position-energy and stiffness profile of the first press and release) and
 from __future__ import annotations
 
 import argparse
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 import json
 import math
@@ -123,24 +124,22 @@ def _first(values: Any) -> float:
     return float(values[0]) if len(values) else math.nan
 
 
-def _messages(paths: Sequence[Path], topics: set[str]) -> Iterator[tuple[str, int, Any]]:
-    for p in paths:
-        with Reader(p) as reader:
-            conns = [c for c in reader.connections if c.topic in topics]
-            for conn, t, raw in reader.messages(connections=conns):
-                yield conn.topic, t, deserialize(raw, conn.msgtype)
+def _messages(readers: Sequence[Reader], topics: set[str]) -> Iterator[tuple[str, int, Any]]:
+    for reader in readers:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, t, raw in reader.messages(connections=conns):
+            yield conn.topic, t, deserialize(raw, conn.msgtype)
 
 
-def _namespace(paths: Sequence[Path], namespace: str | None) -> str:
+def _namespace(readers: Sequence[Reader], namespace: str | None, where: Path) -> str:
     if namespace is not None:
         return '/' + namespace.strip('/') + '/' if namespace.strip('/') else '/'
     found = set()
-    for p in paths:
-        with Reader(p) as reader:
-            found |= {c.topic[:-len('joint_states')] for c in reader.connections
-                      if c.topic.endswith('/joint_states')}
+    for reader in readers:
+        found |= {c.topic[:-len('joint_states')] for c in reader.connections
+                  if c.topic.endswith('/joint_states')}
     if len(found) != 1:
-        raise ValueError(f'{paths[0]}: expected one joint_states topic, found '
+        raise ValueError(f'{where}: expected one joint_states topic, found '
                          f'{sorted(found) or "none"}; choose one with --namespace')
     return found.pop()
 
@@ -160,8 +159,15 @@ def _lookup(params: dict[str, dict[str, Any]], key: str, prefer: str,
 
 def read_bag(path: Path, namespace: str | None = None) -> BagRun:
     """Read one bag (or split recording) into a :class:`BagRun`."""
-    paths = bag_paths(path)
-    ns = _namespace(paths, namespace)
+    # Each part is opened once: opening parses its metadata, which costs more than reading a
+    # short run's messages (and an interrupted run_experiment reads its bag within its 2 s).
+    with ExitStack() as stack:
+        readers = [stack.enter_context(Reader(p)) for p in bag_paths(path)]
+        return _read(path, readers, namespace)
+
+
+def _read(path: Path, readers: Sequence[Reader], namespace: str | None) -> BagRun:
+    ns = _namespace(readers, namespace, path)
     js_topic, st_topic, env_topic = (ns + 'joint_states', ns + 'passivation/state',
                                      ns + 'environment/effort')
     joint_states: list[tuple[int, float, float, float]] = []
@@ -171,7 +177,7 @@ def read_bag(path: Path, namespace: str | None = None) -> BagRun:
     surface = math.nan
     counts = {js_topic: 0, st_topic: 0, env_topic: 0, PARAMETER_EVENTS: 0}
     order: list[int] | None = None
-    for topic, _, msg in _messages(paths, set(counts)):
+    for topic, _, msg in _messages(readers, set(counts)):
         counts[topic] += 1
         if topic == js_topic:
             joint_states.append((_stamp(msg), _first(msg.position), _first(msg.velocity),

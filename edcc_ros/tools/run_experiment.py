@@ -303,6 +303,11 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
     from rclpy.signals import SignalHandlerOptions
     from edcc_ros import transport
     from edcc_ros.nodes.common import apply_realtime_priority, make_executor
+    # Loaded now, not when the run ends: reading the bag and printing the table need them, and
+    # their import (rosbags' type stores) takes a large part of the 2 s an interrupted run has
+    # to write metrics.json and exit.
+    import edcc_ros.tools.analyze_bag  # noqa: F401
+    import edcc_ros.tools.reproduce_paper  # noqa: F401
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
