@@ -115,6 +115,16 @@ class _Snapshot:
     pending: bool = False
     done: bool = False
     failed: bool = False
+    #: When the pending query was sent [s, monotonic], and which attempt it is: an answer to
+    #: an abandoned attempt is ignored.
+    sent_at: float = 0.0
+    attempt: int = 0
+
+
+#: A parameter query unanswered for this long is sent again [s]. A request sent just as the
+#: service's reply writer is being matched can be lost (ros2/rmw_fastrtps#704), and its future
+#: then never completes; without a retry that node's parameters would be missing from the bag.
+QUERY_RETRY_S = 1.0
 
 
 class Recorder(GraphNode):
@@ -406,6 +416,8 @@ class Recorder(GraphNode):
             if fqn != me and fqn not in self._snapshots:
                 self._snapshots[fqn] = _Snapshot(fqn, now + self._params['parameter_timeout'])
         for snap in self._snapshots.values():
+            if snap.pending and now - snap.sent_at > QUERY_RETRY_S:
+                snap.pending = False
             if snap.done or snap.pending or snap.failed:
                 continue
             if now <= snap.deadline:
@@ -469,20 +481,28 @@ class Recorder(GraphNode):
         if not (snap.list_client.service_is_ready() and snap.get_client.service_is_ready()):
             return
         snap.pending = True
+        snap.sent_at = time.monotonic()
+        snap.attempt += 1
+        attempt = snap.attempt
         future = snap.list_client.call_async(ListParameters.Request(depth=0))
-        future.add_done_callback(lambda f: self._listed(snap, f))
+        future.add_done_callback(lambda f: self._listed(snap, attempt, f))
 
-    def _listed(self, snap: _Snapshot, future: Future) -> None:
+    def _listed(self, snap: _Snapshot, attempt: int, future: Future) -> None:
+        if attempt != snap.attempt or snap.done or snap.get_client is None:
+            return
         result = future.result()
         if result is None or self.closed:
             snap.pending = False
             return
         names = list(result.result.names)
         req = GetParameters.Request(names=names)
+        snap.sent_at = time.monotonic()
         fut = snap.get_client.call_async(req)
-        fut.add_done_callback(lambda f: self._got(snap, names, f))
+        fut.add_done_callback(lambda f: self._got(snap, attempt, names, f))
 
-    def _got(self, snap: _Snapshot, names: list[str], future: Future) -> None:
+    def _got(self, snap: _Snapshot, attempt: int, names: list[str], future: Future) -> None:
+        if attempt != snap.attempt or snap.done:
+            return
         snap.pending = False
         result = future.result()
         if result is None or self._writer is None:
