@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from edcc_ros.core.filters import VelocityEstimator
-from edcc_ros.core.passivation import DEVICE_RULES, Guards, Passivator
+from edcc_ros.core.passivation import CANDIDATE_RULES, DEVICE_RULES, Guards, Passivator
 from edcc_ros.core.plants import quantize
 from edcc_ros.core.scenarios import SCENARIOS
-from edcc_ros.core.stability import make_passivator, Protocol, run_case
+from edcc_ros.core.stability import KNOWLEDGE, make_passivator, Protocol, run_case
 import reference_passivation
 
 DT = 1e-3
@@ -100,10 +100,10 @@ def test_quantization_moves_a_velocity_estimate_by_less_than_alpha_q_over_dt(cut
     assert worst > 0.8 * bound       # and the bound is tight: quantization alone reaches it
 
 
-def _revisiting(rules, cutoff=0.0, q=Q, fc=1.0, energy=1e-4):
+def _revisiting(rules, cutoff=0.0, q=Q, fc=1.0, energy=1e-4, method='edcc'):
     """A controller that has a memory 0 .. 10 counts deep (E_mem = 1e-4 J/count * counts,
     slope dE/de = -1e-4 / q) and now observes E = ``energy`` at 5 counts."""
-    pas = Passivator(DT, 'edcc', guards=Guards(velocity_threshold=0.0),
+    pas = Passivator(DT, method, guards=Guards(velocity_threshold=0.0),
                      encoder_resolution=q, velocity_cutoff_hz=cutoff, device_rules=rules)
     mem = pas.memory
     for n in range(11):
@@ -312,3 +312,81 @@ def test_within_the_horizon_of_the_surface_the_bound_yields_to_the_deficit():
         pas.control(0.1 + 2 * Q, v, 0.1, 1.0)
         assert pas.reference_energy == pytest.approx(e_mem)
         assert pas.passivation_force == pytest.approx(fd), rules
+
+
+# -- the rejected candidates (docs/stability.md, "Beyond 1.78e4 N/m") ---------------------
+
+def test_candidate_surface_exit_only_keeps_rule_5_off_an_approach_from_free_space():
+    """TDPA 2 counts outside, approaching at 1.5 counts per sample with a 5 mJ deficit:
+    e_pred = +0.5 count lies within the horizon, so rule 5 lets eq. 10's 5 mJ / 1.5 counts
+    = 217 N through; told ``surface_exit_only`` it does not (rule 4's bound, |f_c| = 0).
+    Leaving the wall (rule 5's own test case), the candidate changes nothing."""
+    v = 1.5 * Q / DT
+    for rules, fd in ((('force_bound', 'surface_horizon'), 5e-3 / (v * DT)),
+                      (('force_bound', 'surface_horizon', 'surface_exit_only'), 0.0)):
+        pas = Passivator(DT, 'tdpa', guards=Guards(velocity_threshold=0.0),
+                         encoder_resolution=Q, device_rules=rules)
+        pas.observe(0.1 - 2 * Q, 0.0)
+        pas.energy = -5e-3
+        pas.control(0.1 - 2 * Q, v, 0.1, 0.0)
+        assert pas.passivation_force == pytest.approx(fd), rules
+    v = -1.5 * Q / DT
+    energy = 1e-4 * 0.5 - 5e-3 - 1.0 * v * DT
+    pas = _revisiting(('force_bound', 'surface_horizon', 'surface_exit_only'), energy=energy)
+    pas.observe(0.1 + 2 * Q, 0.0)
+    pas.energy = energy
+    pas.control(0.1 + 2 * Q, v, 0.1, 1.0)
+    assert pas.passivation_force == pytest.approx(5e-3 / (v * DT))
+
+
+def test_candidate_surface_along_exit_spreads_the_deficit_over_the_distance_left():
+    """5 counts inside, releasing at one count per sample: e_pred = -4 counts is beyond the
+    horizon, where rule 4 alone cuts eq. 10's 326 N to 5.52 N. Along the exit path the bound
+    is the deficit over the 4 counts left: 81.5 N."""
+    v = -Q / DT
+    energy = 1e-4 * 4 - 5e-3
+    deficit = 1e-4 * 4 - (energy + 1.0 * v * DT)
+    for rules, fd in ((('force_bound', 'surface_horizon'), -abs(1.0 - 1e-4 / Q)),
+                      (('force_bound', 'surface_horizon', 'surface_along_exit'),
+                       -deficit / (4 * Q))):
+        pas = _revisiting(rules, energy=energy)
+        pas.control(0.1 + 5 * Q, v, 0.1, 1.0)
+        assert pas.passivation_force == pytest.approx(fd), rules
+        assert pas.bound_count == 1
+
+
+def test_candidate_bound_certain_allows_the_part_of_the_deficit_outside_the_band():
+    """Rule 4's case (band q |f_c + s| = 5.52 N q): a 5 mJ deficit may use
+    (deficit - band) / q = 320 N of eq. 10's 326 N; a deficit of 1.5 bands keeps 5.52 N."""
+    v = -Q / DT
+    band = Q * abs(1.0 - 1e-4 / Q)
+    for extra, expected in ((5e-3, None), (1.5 * band, -band / Q)):
+        energy = 1e-4 * 4 - extra - 1.0 * v * DT
+        pas = _revisiting(('force_bound', 'bound_certain'), energy=energy)
+        pas.control(0.1 + 5 * Q, v, 0.1, 1.0)
+        assert pas.passivation_force == pytest.approx(
+            expected if expected is not None else -(extra - band) / Q)
+        assert pas.bound_count == 1
+
+
+def test_candidate_memory_force_at_rest_holds_the_recorded_force_on_edcc_only():
+    """At rest 5 counts inside, on a revisit with E = E_mem (eq. 9 holds): the memory's
+    force there is -dE_mem/de = 1e-4 J / q = 6.52 N, so f_d = 6.52 - 1 = 5.52 N; without the
+    candidate, or for TDPA (no memory slope), f_d = 0."""
+    rules = ('velocity_floor', 'memory_force_at_rest')
+    for method, candidate, fd in (('edcc', True, 1e-4 / Q - 1.0), ('edcc', False, 0.0),
+                                  ('tdpa', True, 0.0)):
+        pas = _revisiting(rules if candidate else rules[:1], energy=1e-4 * 5, method=method)
+        f = pas.control(0.1 + 5 * Q, 0.0, 0.1, 1.0)
+        assert pas.passivation_force == pytest.approx(fd), (method, candidate)
+        assert f == pytest.approx(1.0 + fd)
+
+
+def test_candidates_are_off_by_default_and_named_in_the_protocol():
+    assert not set(CANDIDATE_RULES) & set(Passivator(DT, encoder_resolution=Q).device_rules)
+    pas = make_passivator(Protocol(knowledge=KNOWLEDGE + ('bound_certain',)), 'edcc')
+    assert 'bound_certain' in pas.device_rules and pas.prediction == 'velocity'
+    pas = make_passivator(Protocol(knowledge=KNOWLEDGE + ('acceleration_prediction',)), 'tdpa')
+    assert pas.prediction == 'acceleration' and pas.device_rules == DEVICE_RULES
+    with pytest.raises(ValueError, match='knowledge'):
+        Protocol(knowledge=('surface_sideways',))

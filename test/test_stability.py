@@ -5,7 +5,8 @@ import json
 import pytest
 
 from edcc_ros.core.stability import (colgate_stiffness_limit, Effects, evaluate_point,
-                                     largest_stable_stiffness, Protocol, run_case)
+                                     largest_stable_stiffness, Protocol, run_case,
+                                     TRACE_COLUMNS)
 from edcc_ros.tools.stability_sweep import main, METHODS
 
 #: The paper's idealised set-up: no device effects, no hand, a constant 1 N push.
@@ -150,3 +151,26 @@ def test_press_and_slide_balances_the_hands_work_exactly():
     assert passive.worst_generated_j < 1e-7
     active = run_case(slide, 1000.0, -5.0, 'none', 0.0)
     assert not active.energy_ok and active.worst_generated_j > 0.0
+
+
+def test_trace_prints_the_case_that_limits_the_range(capsys):
+    """``--trace edcc,23713.737,0``: the resting contact one grid step above the range stops
+    at the first exit, and its last row shows why: the wall's true energy (the applied
+    force's work along the true path) is below zero by more than the energy test allows."""
+    k = 23713.737056616552
+    assert main(['--out', 'unused', '--trace', f'edcc,{k},0']) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split(',') == list(TRACE_COLUMNS)
+    rows = [[float(x) for x in line.split(',')] for line in lines[1:]]
+    case = run_case(Protocol(), k, 0.0, 'edcc', 0.0)
+    assert not case.energy_ok and len(rows) == case.steps
+    true_energy = rows[-1][TRACE_COLUMNS.index('true_energy_j')]
+    assert rows[-1][TRACE_COLUMNS.index('penetration_m')] < 0.0
+    assert true_energy < -0.5 * k * Protocol().resolution ** 2 - 1e-6
+
+
+def test_trace_rejects_a_malformed_case():
+    with pytest.raises(SystemExit):
+        main(['--out', 'unused', '--trace', 'edcc,stiff'])
+    with pytest.raises(SystemExit):
+        main(['--out', 'unused', '--trace', 'pid,1000,0'])

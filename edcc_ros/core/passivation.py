@@ -71,6 +71,20 @@ with ``encoder_resolution = q > 0`` the controller knows its positions are multi
 ``device_rules`` switches each rule (for ablations). With ``q = 0`` and no cutoff none of this
 runs: the controller is the paper's, bit for bit.
 
+Candidate rules (:data:`CANDIDATE_RULES`, off unless named in ``device_rules``): alternatives
+to rules 4 and 5 that docs/stability.md measured and rejected ("Beyond 1.78e4 N/m"). They stay
+switchable so that the sweep's ``candidate_*`` studies reproduce those numbers.
+
+* ``surface_exit_only``: rule 5 acts only while the device leaves the wall (``e < 0`` and
+  moving out), not on an approach from free space.
+* ``surface_along_exit``: rule 5's bound ``deficit / |e_pred|`` on the whole exit path, not
+  only within the horizon: the memory's deficit spread over the distance left to the surface.
+* ``bound_certain``: rule 4's bound raised to the part of the deficit outside the band,
+  ``|f_d| <= max(band, |deficit| - band) / (alpha q)``.
+* ``memory_force_at_rest`` (EDCC only): on a revisit inside the wall (``e < 0``) below one
+  velocity quantum, apply the force the memory recorded there, ``f = -dE_mem/de``, instead of
+  ``f_c``, whether or not eq. 9 is violated.
+
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
 """
@@ -94,6 +108,9 @@ PREDICTIONS = ('velocity', 'acceleration')
 #: The device-aware rules (docs/device-aware.md), all on by default when encoder_resolution > 0.
 DEVICE_RULES = ('energy_band', 'velocity_floor', 'force_bound', 'surface_horizon',
                 'encoder_velocity')
+#: Rejected alternatives to rules 4 and 5 (module docstring), off unless named.
+CANDIDATE_RULES = ('surface_exit_only', 'surface_along_exit', 'bound_certain',
+                   'memory_force_at_rest')
 
 
 @dataclass(frozen=True)
@@ -138,7 +155,8 @@ class Passivator:
                  'prediction', '_x1', '_x2', '_seen', 'acceleration', '_accelerating',
                  'encoder_resolution', 'velocity_cutoff_hz', 'device_rules', '_aware',
                  '_dx_quantum', '_band', '_floor', '_bound', '_encoder_velocity',
-                 'band_count', 'bound_count', '_y', '_y_prev', '_surface')
+                 'band_count', 'bound_count', '_y', '_y_prev', '_surface', '_exit_only',
+                 '_along_exit', '_certain', '_rest_force')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
@@ -150,7 +168,8 @@ class Passivator:
         self.dt = positive('time step dt', dt)
         self.encoder_resolution = non_negative('encoder_resolution', encoder_resolution)
         self.velocity_cutoff_hz = non_negative('velocity_cutoff_hz', velocity_cutoff_hz)
-        self.device_rules = tuple(choice('device rule', r, DEVICE_RULES) for r in device_rules)
+        self.device_rules = tuple(choice('device rule', r, DEVICE_RULES + CANDIDATE_RULES)
+                                  for r in device_rules)
         q = self.encoder_resolution
         self._aware = q > 0.0
         self._band = 'energy_band' in self.device_rules
@@ -160,6 +179,10 @@ class Passivator:
         # carried into a stall reaches the surface (docs/device-aware.md, rule 4).
         self._bound = 'force_bound' in self.device_rules and unanswered != 'zero'
         self._surface = 'surface_horizon' in self.device_rules
+        self._exit_only = 'surface_exit_only' in self.device_rules
+        self._along_exit = 'surface_along_exit' in self.device_rules
+        self._certain = 'bound_certain' in self.device_rules
+        self._rest_force = 'memory_force_at_rest' in self.device_rules and self._aware
         # Told the driver's filter, the controller differentiates the positions itself: the
         # filter's lag ((1 - alpha) / alpha samples) would put f_d out of phase with the motion.
         self._encoder_velocity = ('encoder_velocity' in self.device_rules
@@ -353,6 +376,11 @@ class Passivator:
                 elif fd < -cap:
                     fd = -cap
                     self.force_guard_count += 1
+        if (self._rest_force and mode == _EDCC and memory.last_revisit and error < 0.0
+                and abs(power_dt) < self._dx_quantum * _ULPS):
+            # Candidate: the sign of the coming displacement is unknown; the memory's force
+            # makes its work match the memory's energy change for either sign.
+            fd = -memory.slope(e_pred) - fc
         if self._switch_pending:
             self._switch_pending = False
             lo = self.passivation_force - self.guards.max_force
@@ -402,12 +430,14 @@ class Passivator:
         # the band: at most |f_c - f_mem| / alpha.
         if self._bound:
             bound = band / self._dx_quantum
+            if self._certain and abs(deficit) - band > band:
+                # Candidate: only the part of the deficit outside the band is certain.
+                bound = (abs(deficit) - band) / self._dx_quantum
             # Rule 5: except when the surface, where eq. 12 asks E >= 0, lies within the
             # prediction horizon: this is the last chance to remove the deficit, over the
             # distance left to the surface.
-            if (self._surface and e_pred != 0.0
-                    and abs(e_pred) <= (self.command_delay + 1) * abs(power_dt)
-                    and abs(deficit) > bound * abs(e_pred)):
+            if (self._surface and e_pred != 0.0 and abs(deficit) > bound * abs(e_pred)
+                    and self._surface_applies(power_dt, e_pred)):
                 bound = abs(deficit) / abs(e_pred)
             if fd > bound or fd < -bound:
                 self.bound_count += 1
@@ -417,6 +447,16 @@ class Passivator:
             self.force_guard_count += 1
             fd = cap if fd > 0.0 else -cap
         return fd
+
+    def _surface_applies(self, power_dt: float, e_pred: float) -> bool:
+        """Rule 5's condition: the surface within the horizon (or a candidate's)."""
+        # Inside the wall (e < 0) and moving out (de/dt = -v > 0): leaving it.
+        leaving = power_dt < 0.0 and e_pred + (self.command_delay + 1) * power_dt < 0.0
+        if self._along_exit and leaving and e_pred < 0.0:
+            return True
+        if self._exit_only and not leaving:
+            return False
+        return abs(e_pred) <= (self.command_delay + 1) * abs(power_dt)
 
 
 #: A count difference computed in floating point may fall a few ulps short of q.

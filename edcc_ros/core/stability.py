@@ -104,7 +104,7 @@ import numpy as np
 
 from edcc_ros.core.environments import make_environment
 from edcc_ros.core.metrics import first_contact_span, symmetry
-from edcc_ros.core.passivation import DEVICE_RULES, Guards, Passivator
+from edcc_ros.core.passivation import CANDIDATE_RULES, DEVICE_RULES, Guards, Passivator
 from edcc_ros.core.plants import encoder_resolution, LinearPlant, SimulatedDevice
 from edcc_ros.core.validation import finite, non_negative, positive, positive_or_inf
 
@@ -124,6 +124,11 @@ METHOD_VARIANTS: dict[str, tuple[str, str]] = {
 #: What a device-aware controller can be told: the transport delay and the saturation (the
 #: prediction spans them) and the device rules of :data:`DEVICE_RULES`.
 KNOWLEDGE = ('delay', 'saturation') + DEVICE_RULES
+#: What a protocol may also name: the rejected candidates (docs/stability.md), off by
+#: default; the sweep's ``candidate_*`` studies switch each on beside the full knowledge.
+#: ``acceleration_prediction`` predicts the horizon at constant acceleration (the second
+#: difference of the encoder positions) instead of eq. 8's constant velocity.
+CANDIDATES = CANDIDATE_RULES + ('acceleration_prediction',)
 
 #: Names of the switchable device effects, in :class:`Effects` order.
 EFFECTS = ('quantization', 'saturation', 'velocity_filter', 'delay', 'device_damping')
@@ -202,9 +207,9 @@ class Protocol:
         non_negative('slide_amplitude', self.slide_amplitude)
         positive('slide_frequency', self.slide_frequency)
         for item in self.knowledge:
-            if item not in KNOWLEDGE:
+            if item not in KNOWLEDGE + CANDIDATES:
                 raise ValueError(f'unknown knowledge {item!r}; expected some of '
-                                 f'{", ".join(KNOWLEDGE)}')
+                                 f'{", ".join(KNOWLEDGE + CANDIDATES)}')
         finite('human_force', self.human_force)
         if self.energy_grace_samples < 0:
             raise ValueError('energy_grace_samples must be >= 0, got '
@@ -328,19 +333,30 @@ def make_passivator(protocol: Protocol, method: str) -> Passivator:
         p.dt, base, variant, guards, memory_resolution=p.resolution,
         command_delay=p.delay_samples if fx.delay and 'delay' in known else 0,
         max_effort=p.max_force if fx.saturation and 'saturation' in known else math.inf,
+        prediction='acceleration' if 'acceleration_prediction' in known else 'velocity',
         encoder_resolution=p.resolution,
         velocity_cutoff_hz=p.velocity_cutoff_hz if fx.velocity_filter else 0.0,
-        device_rules=[r for r in DEVICE_RULES if r in known])
+        device_rules=[r for r in DEVICE_RULES + CANDIDATE_RULES if r in known])
+
+
+#: Columns of a :func:`run_case` trace row.
+TRACE_COLUMNS = ('k', 'penetration_m', 'encoder_penetration_m', 'force_n',
+                 'passivation_force_n', 'energy_j', 'reference_energy_j', 'true_energy_j')
 
 
 def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
-             approach_velocity: float) -> CaseResult:
+             approach_velocity: float,
+             trace: list[tuple[float, ...]] | None = None) -> CaseResult:
     """Run one case: the wall ``K p + B dp/dt`` with ``method`` from one approach condition.
 
     :param stiffness: virtual stiffness K [N/m].
     :param damping: virtual damping B [N·s/m]; negative makes the wall active.
     :param method: a key of :data:`METHOD_VARIANTS`.
     :param approach_velocity: [m/s]; 0 starts in resting contact.
+    :param trace: if given, one row per sample is appended (:data:`TRACE_COLUMNS`): the true
+        and the encoder's penetration, the force f[k] and f_d[k], the observed energy E[k]
+        and its reference, and the true wall energy E*[k] (the applied force's work along
+        the true path up to k).
     """
     if method not in METHOD_VARIANTS:
         raise ValueError(f'unknown method {method!r}; expected one of '
@@ -409,6 +425,9 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
         applied_prev = -device.write(-f)
         applied[k] = applied_prev
         fds[k] = pas.passivation_force
+        if trace is not None:
+            trace.append((k, q - s, y - s, f, pas.passivation_force, pas.energy,
+                          pas.reference_energy, e_c))
         q_next, v = plant.position, plant.velocity
         if not (math.isfinite(q_next) and math.isfinite(v) and abs(q_next - s) <= limit):
             diverged, steps = True, k + 1

@@ -33,8 +33,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from edcc_ros.core.stability import (EFFECTS, Effects, evaluate_point, KNOWLEDGE,
-                                     largest_stable_stiffness, METHOD_VARIANTS, Protocol)
+from edcc_ros.core.stability import (CANDIDATES, EFFECTS, Effects, evaluate_point, KNOWLEDGE,
+                                     largest_stable_stiffness, METHOD_VARIANTS, Protocol,
+                                     run_case, TRACE_COLUMNS)
 from edcc_ros.tools.plotting import format_value
 
 METHODS = tuple(METHOD_VARIANTS)
@@ -85,6 +86,9 @@ def studies(quick: bool) -> dict[str, tuple[Protocol, tuple[float, ...]]]:
         out[f'aware_without_{item}'] = (
             base.with_(knowledge=tuple(k for k in KNOWLEDGE if k != item)), (0.0,))
         out[f'aware_only_{item}'] = (base.with_(knowledge=(item,)), (0.0,))
+    # Rejected alternatives to rules 4 and 5, each beside the full knowledge (docs/stability.md).
+    for item in CANDIDATES:
+        out[f'candidate_{item}'] = (base.with_(knowledge=KNOWLEDGE + (item,)), (0.0,))
     out['press_and_slide'] = (base.with_(**SLIDE), (0.0,))
     return out
 
@@ -386,6 +390,25 @@ def plot_transparency(path: Path, study: dict[str, Any], ks: list[float], title:
     return path
 
 
+def _print_trace(ap: argparse.ArgumentParser, spec: str) -> int:
+    """``--trace METHOD,K,V``: the per-sample record of one case, as CSV on stdout."""
+    try:
+        method, k, v = spec.split(',')
+        stiffness, velocity = float(k), float(v)
+    except ValueError:
+        ap.error(f'--trace expects METHOD,K,V, got {spec!r}')
+    if method not in METHOD_VARIANTS:
+        ap.error(f'unknown method {method!r}; expected one of {", ".join(METHOD_VARIANTS)}')
+    rows: list[tuple[float, ...]] = []
+    result = run_case(Protocol(), stiffness, 0.0, method, velocity, rows)
+    print(','.join(TRACE_COLUMNS))
+    for row in rows:
+        print(','.join(f'{x:.9g}' for x in row))
+    print(f'# stable={result.stable} energy_ok={result.energy_ok} '
+          f'decay_ok={result.decay_ok} steps={result.steps}', file=sys.stderr)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='stability_sweep', description=__doc__.splitlines()[0])
     ap.add_argument('--out', type=Path, required=True, help='output directory')
@@ -397,7 +420,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help='override the number of stiffness values (>= 2)')
     ap.add_argument('--study', action='append', default=None,
                     help='run only this study (repeatable); default: all')
+    ap.add_argument('--trace', metavar='METHOD,K,V', default=None,
+                    help='print one case of the default protocol per sample as CSV (method, '
+                         'stiffness [N/m], approach velocity [m/s], B = 0) and exit')
     args = ap.parse_args(argv)
+    if args.trace is not None:
+        return _print_trace(ap, args.trace)
     if args.stiffness_points is not None and args.stiffness_points < 2:
         ap.error('--stiffness-points must be >= 2')
     if args.workers is not None and args.workers < 1:
