@@ -174,3 +174,17 @@ def test_trace_rejects_a_malformed_case():
         main(['--out', 'unused', '--trace', 'edcc,stiff'])
     with pytest.raises(SystemExit):
         main(['--out', 'unused', '--trace', 'pid,1000,0'])
+    with pytest.raises(SystemExit):
+        main(['--out', 'unused', '--trace', 'edcc,1000,0,no_such_study'])
+
+
+def test_trace_runs_the_protocol_of_the_study_it_names(capsys):
+    """C2 (``surface_along_exit``) at 1e4 N/m: the resting contact chatters, stable in
+    ``default``; the trace of that study's protocol shows it in its last rows."""
+    rows = {}
+    for study in ('default', 'candidate_surface_along_exit'):
+        assert main(['--out', 'unused', '--trace', f'edcc,1e4,0,{study}']) == 0
+        lines = capsys.readouterr().out.strip().splitlines()[1:]
+        pen = [float(line.split(',')[1]) for line in lines[-400:]]
+        rows[study] = (max(pen) - min(pen)) / Protocol().resolution
+    assert rows['default'] < 2.0 < rows['candidate_surface_along_exit']

@@ -341,7 +341,8 @@ def make_passivator(protocol: Protocol, method: str) -> Passivator:
 
 #: Columns of a :func:`run_case` trace row.
 TRACE_COLUMNS = ('k', 'penetration_m', 'encoder_penetration_m', 'force_n',
-                 'passivation_force_n', 'energy_j', 'reference_energy_j', 'true_energy_j')
+                 'passivation_force_n', 'energy_j', 'predicted_energy_j', 'reference_energy_j',
+                 'true_energy_j')
 
 
 def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
@@ -354,9 +355,9 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
     :param method: a key of :data:`METHOD_VARIANTS`.
     :param approach_velocity: [m/s]; 0 starts in resting contact.
     :param trace: if given, one row per sample is appended (:data:`TRACE_COLUMNS`): the true
-        and the encoder's penetration, the force f[k] and f_d[k], the observed energy E[k]
-        and its reference, and the true wall energy E*[k] (the applied force's work along
-        the true path up to k).
+        and the encoder's penetration, the force f[k] and f_d[k], the observed energy E[k],
+        its prediction (eq. 8) and its reference, and the true wall energy E*[k] (the
+        applied force's work along the true path up to k).
     """
     if method not in METHOD_VARIANTS:
         raise ValueError(f'unknown method {method!r}; expected one of '
@@ -427,7 +428,7 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
         fds[k] = pas.passivation_force
         if trace is not None:
             trace.append((k, q - s, y - s, f, pas.passivation_force, pas.energy,
-                          pas.reference_energy, e_c))
+                          pas.predicted_energy, pas.reference_energy, e_c))
         q_next, v = plant.position, plant.velocity
         if not (math.isfinite(q_next) and math.isfinite(v) and abs(q_next - s) <= limit):
             diverged, steps = True, k + 1

@@ -391,16 +391,22 @@ def plot_transparency(path: Path, study: dict[str, Any], ks: list[float], title:
 
 
 def _print_trace(ap: argparse.ArgumentParser, spec: str) -> int:
-    """``--trace METHOD,K,V``: the per-sample record of one case, as CSV on stdout."""
+    """``--trace METHOD,K,V[,STUDY]``: the per-sample record of one case, as CSV on stdout."""
+    parts = spec.split(',')
     try:
-        method, k, v = spec.split(',')
-        stiffness, velocity = float(k), float(v)
+        if len(parts) not in (3, 4):
+            raise ValueError(spec)
+        method, stiffness, velocity = parts[0], float(parts[1]), float(parts[2])
     except ValueError:
-        ap.error(f'--trace expects METHOD,K,V, got {spec!r}')
+        ap.error(f'--trace expects METHOD,K,V[,STUDY], got {spec!r}')
     if method not in METHOD_VARIANTS:
         ap.error(f'unknown method {method!r}; expected one of {", ".join(METHOD_VARIANTS)}')
+    known = studies(False)
+    study = parts[3] if len(parts) == 4 else 'default'
+    if study not in known:
+        ap.error(f'unknown study {study!r}; expected one of {", ".join(known)}')
     rows: list[tuple[float, ...]] = []
-    result = run_case(Protocol(), stiffness, 0.0, method, velocity, rows)
+    result = run_case(known[study][0], stiffness, 0.0, method, velocity, rows)
     print(','.join(TRACE_COLUMNS))
     for row in rows:
         print(','.join(f'{x:.9g}' for x in row))
@@ -420,9 +426,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help='override the number of stiffness values (>= 2)')
     ap.add_argument('--study', action='append', default=None,
                     help='run only this study (repeatable); default: all')
-    ap.add_argument('--trace', metavar='METHOD,K,V', default=None,
-                    help='print one case of the default protocol per sample as CSV (method, '
-                         'stiffness [N/m], approach velocity [m/s], B = 0) and exit')
+    ap.add_argument('--trace', metavar='METHOD,K,V[,STUDY]', default=None,
+                    help='print one case per sample as CSV (method, stiffness [N/m], approach '
+                         'velocity [m/s], B = 0, the protocol of STUDY, default: default) '
+                         'and exit')
     args = ap.parse_args(argv)
     if args.trace is not None:
         return _print_trace(ap, args.trace)
