@@ -372,7 +372,7 @@ def test_candidate_bound_certain_allows_the_part_of_the_deficit_outside_the_band
 def test_candidate_memory_force_at_rest_holds_the_recorded_force_on_edcc_only():
     """At rest 5 counts inside, on a revisit with E = E_mem (eq. 9 holds): the memory's
     force there is -dE_mem/de = 1e-4 J / q = 6.52 N, so f_d = 6.52 - 1 = 5.52 N; without the
-    candidate, or for TDPA (no memory slope), f_d = 0."""
+    candidate, or for TDPA (no memory slope), f_d = 0. The f_d cap still holds."""
     rules = ('velocity_floor', 'memory_force_at_rest')
     for method, candidate, fd in (('edcc', True, 1e-4 / Q - 1.0), ('edcc', False, 0.0),
                                   ('tdpa', True, 0.0)):
@@ -380,6 +380,10 @@ def test_candidate_memory_force_at_rest_holds_the_recorded_force_on_edcc_only():
         f = pas.control(0.1 + 5 * Q, 0.0, 0.1, 1.0)
         assert pas.passivation_force == pytest.approx(fd), (method, candidate)
         assert f == pytest.approx(1.0 + fd)
+    capped = _revisiting(rules, energy=1e-4 * 5)
+    capped.set_guards(Guards(velocity_threshold=0.0, max_force=2.0))
+    capped.control(0.1 + 5 * Q, 0.0, 0.1, 1.0)
+    assert capped.passivation_force == 2.0 and capped.force_guard_count == 1
 
 
 def test_candidates_are_off_by_default_and_named_in_the_protocol():

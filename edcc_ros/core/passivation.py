@@ -83,7 +83,7 @@ switchable so that the sweep's ``candidate_*`` studies reproduce those numbers.
   ``|f_d| <= max(band, |deficit| - band) / (alpha q)``.
 * ``memory_force_at_rest`` (EDCC only): on a revisit inside the wall (``e < 0``) below one
   velocity quantum, apply the force the memory recorded there, ``f = -dE_mem/de``, instead of
-  ``f_c``, whether or not eq. 9 is violated.
+  ``f_c``, whether or not eq. 9 is violated (``|f_d|`` still capped at ``max_force``).
 
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
@@ -381,6 +381,10 @@ class Passivator:
             # Candidate: the sign of the coming displacement is unknown; the memory's force
             # makes its work match the memory's energy change for either sign.
             fd = -memory.slope(e_pred) - fc
+            cap = self.guards.max_force
+            if fd > cap or fd < -cap:
+                self.force_guard_count += 1
+                fd = cap if fd > 0.0 else -cap
         if self._switch_pending:
             self._switch_pending = False
             lo = self.passivation_force - self.guards.max_force
