@@ -17,6 +17,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.scenarios import get_scenario
+from edcc_ros.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
 from edcc_ros.tools.device_emulator import CommandRecord, DeviceEmulator
 from graph_helpers import ROOT, RosClient
@@ -108,6 +109,12 @@ class Diagnostics:
                 if isinstance(st.level, bytes) else int(st.level)
 
 
+def emu_handshakes(procs):
+    """Handshakes the emulator process reported at its exit."""
+    import re
+    return int(re.search(r'(\d+) handshakes', procs.log('emulator')).group(1))
+
+
 def read_log(path):
     """The emulator's CSV log of the commands it received."""
     rows = path.read_text().splitlines()[1:]
@@ -173,13 +180,21 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     # Fresh commands all differ (the controller steps its effort); re-sent ones repeat it.
     fresh = max(i for i in range(1, first_zero) if rec[i].command != rec[i - 1].command)
     delay = rec[first_zero].time - rec[fresh].time
-    ticks = rec[first_zero].tick - rec[fresh].tick
-    print(f'last fresh command to first zero: {delay * 1e3:.2f} ms, {ticks} device samples')
+    # The watchdog waits from the first sample the controller did not answer: the one after
+    # the sample the last fresh command answered (a timed command names its interval,
+    # answered sample + command_delay). One session, so the device's sample numbers are its
+    # ticks.
+    unanswered = rec[fresh].apply_at - HARDWARE_COMMAND_DELAY + 1
+    ticks = rec[first_zero].tick - unanswered
+    print(f'last fresh command to first zero: {delay * 1e3:.2f} ms; first unanswered sample '
+          f'to the zero at the device: {ticks} device samples')
+    assert rec[fresh].apply_at >= 0 and emu_handshakes(procs) == 1
     assert rec[fresh].time < t_kill + TIMEOUT and all(map(active, rec[fresh:first_zero]))
     # Counted on the device's own sample clock, the one "one sample" refers to: the emulated
     # device's ticks can run a little late against the wall clock on a shared machine (seen
-    # once: 100 ticks took 101.2 ms).
-    assert ticks <= round(TIMEOUT / DT) + 1
+    # once: 100 ticks took 101.2 ms). The timeout, one sample for the trip to be seen (it
+    # fires at the first sample past it), and the device's count includes that sample.
+    assert ticks <= round(TIMEOUT / DT) + 2
     after = [r for r in rec if r.time > rec[first_zero].time]
     assert not any(active(r) for r in after if r.time < t_reset)
     assert any(active(r) for r in after if r.time > t_reset)

@@ -107,8 +107,9 @@ def test_watchdog_zeroes_within_timeout_latches_and_needs_reset():
     while rig.last[1] != 0.0:
         rig.sample()
         stale += 1
-    # The last fresh command answered the sample 1 before the silence; the timeout is 5 ms.
-    assert stale == 5
+    # The last fresh command answered the sample before the silence; the one after it (11 ms)
+    # went unanswered, and the timeout is 5 ms: zero at the first sample after 16 ms.
+    assert stale == 6
     assert rig.core.safety.fault.startswith('command watchdog')
     assert rig.core.status()['watchdog_trips'] == 1
     for _ in range(5):                                        # fresh commands do not resume
@@ -122,6 +123,43 @@ def test_watchdog_zeroes_within_timeout_latches_and_needs_reset():
     assert rig.last == (True, 0.0)                            # nothing fresh since reset
     rig.sample(answer=-0.5)
     assert rig.last == (True, pytest.approx(-0.2))
+
+
+def test_a_host_stall_between_samples_does_not_trip_the_watchdog():
+    """The driver got no sample for 20 timeouts (its thread or the link stalled) while the
+    controller answered every sample it was given at once: nothing was owed meanwhile."""
+    rig = Rig()
+    for _ in range(10):
+        rig.sample(answer=1.0)
+    rig.t += 100 * MS
+    for _ in range(10):                        # the backlog, then samples as usual
+        rig.sample(answer=1.0)
+        assert rig.last == (True, pytest.approx(0.4))
+    assert rig.core.status()['watchdog_trips'] == 0 and not rig.core.safety.fault
+    assert rig.core.status()['max_sample_gap_ms'] == pytest.approx(101.0)
+
+
+def test_the_watchdog_counts_from_the_oldest_unanswered_sample():
+    """A controller one sample behind is fine; one that answers ever older samples (it fell
+    behind) trips once a sample has waited more than the timeout."""
+    rig = Rig()
+    prev = rig.sample()
+    for _ in range(50):                        # each sample answered at the next one
+        stamp = prev.stamp_ns
+        prev = rig.sample()
+        rig.core.on_command(stamp, 1.0)
+    assert rig.core.status()['watchdog_trips'] == 0
+    assert rig.last == (True, pytest.approx(0.4))
+    stamps = []
+    for k in range(20):                        # answers sample k at sample 2k: falls behind
+        stamps.append(rig.sample().stamp_ns)
+        if rig.core.safety.fault:
+            break
+        rig.core.on_command(stamps[k // 2], 1.0)
+    # At sample k the sample after the one answered (k // 2 + 1) has waited k - k // 2 - 1
+    # ms: more than 5 first at k = 12.
+    assert rig.core.safety.fault.startswith('command watchdog') and len(stamps) == 13
+    assert rig.last == (False, 0.0)
 
 
 def test_disabled_by_default_and_enable_refused_while_faulted():

@@ -134,6 +134,9 @@ class DriverCore:
         self.missed_deadlines = 0
         self.device_missed = 0
         self.device_late = 0
+        #: The longest the host went between two samples of one connection [ns]: a stall of
+        #: the host or of the link (the device kept sampling), seen as device_missed.
+        self.max_sample_gap_ns = 0
         if config.command_delay and not backend.timed_commands:
             raise ValueError(f'command_delay={config.command_delay} needs a backend with timed '
                              f'commands; {type(backend).__name__} has none (set 0)')
@@ -256,6 +259,8 @@ class DriverCore:
             self.device_watchdog_trips += 1
         r = self.reading
         with self._lock:
+            if self._have_sample and now_ns - self._latest_ns > self.max_sample_gap_ns:
+                self.max_sample_gap_ns = now_ns - self._latest_ns
             if rising & STATUS_FAULT:
                 self.device_faults += 1
                 self.safety.latch('device reports a fault')
@@ -272,6 +277,7 @@ class DriverCore:
             self._last_counts = sample.counts
             self._have_sample = True
             out = self.safety.output(now_ns)
+            self.safety.published(now_ns)
             if self._delay and self.safety.active and out[0]:
                 # Timed: each command went out when it arrived, for its own interval. A
                 # re-send would be for an interval already past (the device drops it).
@@ -288,15 +294,15 @@ class DriverCore:
             r.effort = conv.effort(sample.applied)
         return r
 
-    def _sample_seq(self, stamp_ns: int) -> int:
-        """The device seq of the published sample stamped ``stamp_ns``, or -1 (newest first:
+    def _sample_index(self, stamp_ns: int) -> int:
+        """The ring index of the published sample stamped ``stamp_ns``, or -1 (newest first:
         a command nearly always answers one of the last few)."""
         ring_ns = self._ring_ns
         i = self._ring_next
         for _ in range(PUBLISHED_KEPT):
             i = (i - 1) % PUBLISHED_KEPT
             if ring_ns[i] == stamp_ns:
-                return self._ring_seq[i]
+                return i
             if ring_ns[i] < stamp_ns:
                 return -1      # stamps increase: it is not further back either
         return -1
@@ -318,11 +324,16 @@ class DriverCore:
         check, and send at once (the loop re-sends it each sample while it is fresh)."""
         command, saturated = self.conversion.command(effort)
         with self._lock:
-            seq = self._sample_seq(stamp_ns) if math.isfinite(effort) else -1
-            if seq < 0:
+            i = self._sample_index(stamp_ns) if math.isfinite(effort) else -1
+            if i < 0:
                 self.safety.dropped_commands += 1
                 return DROPPED
-            verdict = self.safety.accept(stamp_ns, command, self._latest_ns)
+            seq = self._ring_seq[i]
+            # The sample published after the one answered: the watchdog's wait starts there.
+            after = (i + 1) % PUBLISHED_KEPT
+            verdict = self.safety.accept(stamp_ns, command, self._latest_ns,
+                                         self._ring_ns[after] if after != self._ring_next
+                                         else None)
             if verdict == DROPPED:
                 return verdict
             if saturated:
@@ -412,6 +423,7 @@ class DriverCore:
                 'commands_sent': self.commands_sent,
                 'command_delay': self._delay, 'missed_deadlines': self.missed_deadlines,
                 'device_missed': self.device_missed, 'device_late': self.device_late,
+                'max_sample_gap_ms': round(self.max_sample_gap_ns * 1e-6, 3),
                 'zero_offset_counts': self.conversion.zero_offset_counts,
             }
             out.update(self.backend.counters())

@@ -4,9 +4,14 @@ Torque is zero unless *all* of these hold: the driver is enabled (``~/enable``),
 latched, and a fresh command has arrived since the last enable or reset. Faults latch and only
 ``~/reset`` clears them:
 
-* command watchdog: once a command has arrived, if the newest command answers a sample more
-  than ``command_timeout`` older than the current sample, the output goes to zero and the
-  fault ``command watchdog`` latches (the controller died, hung or fell behind);
+* command watchdog: once a command has arrived, if a published sample has waited more than
+  ``command_timeout`` for its answer (the oldest sample published after the one the newest
+  command answers), the output goes to zero and the fault ``command watchdog`` latches (the
+  controller died, hung or fell behind). The wait starts when that sample is published, not
+  at the sample answered last: a host that received no sample for a while (a stalled
+  driver thread, a link that delivered late) owed the controller nothing meanwhile, and the
+  device covers that gap itself (timed commands give an unanswered interval zero; its own
+  watchdog zeroes the motor);
 * emergency stop: latches and also disables, so after the reset an explicit enable is needed;
 * any fault the driver latches (device fault, an exception in the loop).
 
@@ -45,14 +50,19 @@ class SafetySupervisor:
         self.emergency_stops = 0
         self._armed = False            # a fresh command arrived since the last enable/reset
         self._stamp_ns = -1            # stamp of the command held
+        self._owed_ns = -1             # oldest published sample not answered yet; -1: none
         self._command = 0.0            # the command held, actuator units in [-1, 1]
         self._min_stamp_ns = 0         # commands must answer a sample at or after this
 
     # -- commands --------------------------------------------------------------------------
-    def accept(self, stamp_ns: int, command: float, latest_sample_ns: int) -> str:
+    def accept(self, stamp_ns: int, command: float, latest_sample_ns: int,
+               next_sample_ns: int | None = None) -> str:
         """Offer a command (actuator units, already saturated) answering sample ``stamp_ns``.
 
         :param latest_sample_ns: stamp of the newest sample published.
+        :param next_sample_ns: stamp of the sample published right after ``stamp_ns`` (the
+            one the controller owes next), if that is not the newest; unknown (None), the
+            watchdog counts from ``stamp_ns`` itself, which trips earlier, never later.
         :returns: :data:`ACCEPTED`, :data:`LATE` (accepted) or :data:`DROPPED`.
         """
         if (not math.isfinite(command) or abs(command) > 1.0 or stamp_ns > latest_sample_ns
@@ -63,19 +73,29 @@ class SafetySupervisor:
         self._command = command
         self._armed = True
         if stamp_ns < latest_sample_ns:
+            self._owed_ns = stamp_ns if next_sample_ns is None else next_sample_ns
             self.late_commands += 1
             return LATE
+        self._owed_ns = -1
         return ACCEPTED
 
+    def published(self, stamp_ns: int) -> None:
+        """A sample went to the controller: it owes an answer from now, unless it owes one
+        for an earlier sample already."""
+        if self._owed_ns < 0:
+            self._owed_ns = stamp_ns
+
     def output(self, now_ns: int) -> tuple[bool, float]:
-        """(amplifier enable, command in [-1, 1]) to send at the sample stamped ``now_ns``."""
+        """(amplifier enable, command in [-1, 1]) to send at the sample stamped ``now_ns``
+        (before it is :meth:`published`)."""
         if not self.enabled or self.fault:
             return False, 0.0
         if not self._armed:
             return True, 0.0
-        if now_ns - self._stamp_ns > self.command_timeout_ns:
+        if self._owed_ns >= 0 and now_ns - self._owed_ns > self.command_timeout_ns:
             self.watchdog_trips += 1
-            self.latch('command watchdog: no fresh command within '
+            self.latch('command watchdog: a sample unanswered for '
+                       f'{(now_ns - self._owed_ns) * 1e-6:.3g} ms, timeout '
                        f'{self.command_timeout_ns * 1e-9:.3g} s')
             return False, 0.0
         return True, self._command
@@ -90,6 +110,7 @@ class SafetySupervisor:
         self._armed = False
         self._command = 0.0
         self._min_stamp_ns = latest_sample_ns + 1
+        self._owed_ns = -1
 
     def latch(self, reason: str) -> None:
         """Latch a fault: zero torque until :meth:`reset`. The first reason is kept."""
