@@ -1,4 +1,13 @@
-"""SCHED_FIFO for the processes of the real-time loop, without ROS (the emulator uses it too)."""
+"""SCHED_FIFO for the real-time loop, without ROS (the emulator uses it too).
+
+On Linux a scheduling policy belongs to a thread, and a new thread inherits its creator's.
+A process whose loop runs on a thread of its own, with the whole chain in the process
+(``compose virtual_environment passivation device_driver``), puts only that thread under
+SCHED_FIFO: the executor's thread (parameter services, timers, diagnostics) and the DDS
+threads stay at normal priority, so a ``ros2 param set`` is answered whatever the loop does.
+A process whose executor runs the loop's callbacks puts all its threads under it
+(:func:`apply_process_priority`).
+"""
 
 from __future__ import annotations
 
@@ -18,20 +27,38 @@ def realtime_priority() -> int:
     return prio
 
 
-def apply_realtime_priority() -> int:
-    """Put this process under SCHED_FIFO if ``EDCC_ROS_RT_PRIORITY`` asks for it.
+def apply_realtime_priority(tid: int = 0) -> int:
+    """Put the calling thread (or thread ``tid``) under SCHED_FIFO if ``EDCC_ROS_RT_PRIORITY``
+    asks for it.
 
-    Called before ``rclpy.init``, so every thread created afterwards (the device loop, the
-    executor, the DDS receive threads) inherits the policy: a sample is not queued behind
-    other processes' work. Needs root or an rtprio limit; without it the node runs at normal
-    priority and says so. :returns: the priority in force (0 if none).
+    Threads it creates afterwards inherit the policy. Needs root or an rtprio limit; without
+    it the thread runs at normal priority and says so. :returns: the priority in force (0 if
+    none).
     """
     prio = realtime_priority()
     if prio and hasattr(os, 'sched_setscheduler'):
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
         except OSError as exc:
             print(f'warning: SCHED_FIFO {prio} refused ({exc}); normal priority',
                   file=sys.stderr)
             return 0
+    return prio
+
+
+def apply_process_priority() -> int:
+    """:func:`apply_realtime_priority` for every thread of this process (the executor, the DDS
+    threads) and, by inheritance, the threads they create. :returns: the priority in force."""
+    prio = apply_realtime_priority()
+    if not prio:
+        return 0
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        return prio                 # not Linux: the calling thread only
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError:
+            pass                    # a thread that ended meanwhile
     return prio

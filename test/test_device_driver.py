@@ -259,6 +259,50 @@ def test_emergency_stop_and_rejected_parameters(emulator, procs, ros):
     assert 'Traceback' not in procs.log('driver')
 
 
+@pytest.mark.timeout(90)
+def test_only_the_loop_thread_is_real_time_and_parameter_calls_answer(
+        tmp_path, emulator, procs, ros):
+    """The device's chain in one process under EDCC_ROS_RT_PRIORITY, as the device recipe
+    runs it: only the driver's loop thread is SCHED_FIFO. The executor's thread, which serves
+    the parameter services, and the DDS threads are not, so a parameter call is answered
+    while the loop runs (under SCHED_FIFO for the whole process one could starve on 2
+    cores: docs/ros2cli.md)."""
+    from edcc_ros.graph import scenario_parameters, use_hardware, write_params_file
+    sc = get_scenario('pendulum')
+    params = scenario_parameters(sc, 'edcc', mode='realtime')
+    use_hardware(params, sc, emulator.port, auto_enable=True)
+    pfile = write_params_file(tmp_path / 'params.yaml', params)
+    loop = procs.start('loop', ['-m', 'edcc_ros.nodes.compose', 'virtual_environment',
+                                'passivation', 'device_driver', '--ros-args', '--params-file',
+                                str(pfile)], env={'EDCC_ROS_RT_PRIORITY': '20'})
+    wait_for(ros, lambda: sum(map(active, emulator.commands())) > 300, 60, 'torque flowing')
+    if 'refused' in procs.log('loop'):
+        pytest.skip('SCHED_FIFO refused on this machine (needs root or an rtprio limit)')
+    policies = {}
+    for tid in os.listdir(f'/proc/{loop.pid}/task'):
+        try:
+            policies[int(tid)] = os.sched_getscheduler(int(tid))
+        except OSError:
+            pass                                  # a thread that ended meanwhile
+    fifo = [t for t, p in policies.items() if p == os.SCHED_FIFO]
+    assert policies[loop.pid] == os.SCHED_OTHER, 'the executor thread is real time'
+    assert len(fifo) == 1 and len(policies) > 3, policies
+    n = len(emulator.commands())
+    t0 = time.monotonic()
+    ok = ros.set_parameter('passivation', 'method', 'tdpa')
+    assert ok.successful, ok.reason
+    assert ros.get_parameter('passivation', 'method') == 'tdpa'
+    elapsed = time.monotonic() - t0
+    assert elapsed < 5.0, f'parameter calls took {elapsed:.1f} s'
+    # The loop kept running meanwhile: enabled timed commands, one per sample.
+    wait_for(ros, lambda: len(emulator.commands()) > n + 300, 10, 'commands after the calls')
+    assert all(r.enable and r.apply_at >= 0 for r in emulator.commands()[n:n + 300])
+    loop.send_signal(signal.SIGINT)
+    assert loop.wait(timeout=10) == 0
+    assert 'Traceback' not in procs.log('loop')
+    assert not active(emulator.commands()[-1])
+
+
 def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
     p = procs.driver(str(tmp_path / 'nothing'), 'decoding:=3')
     assert p.wait(timeout=30) == 2

@@ -23,7 +23,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 
 # Re-exported: the nodes' run() and the tools use them from here.
-from edcc_ros.realtime import apply_realtime_priority, realtime_priority  # noqa: F401
+from edcc_ros.realtime import (apply_process_priority, apply_realtime_priority,  # noqa: F401
+                                realtime_priority)
 from edcc_ros import transport
 from edcc_ros.stopflag import StopFlag
 
@@ -249,6 +250,19 @@ class GraphNode(Node):
     def on_shutdown(self) -> None:
         """Called once before the node is destroyed (publish a last zero command, close files)."""
 
+    def loop_runs_alone(self) -> bool:
+        """Whether this node's 1 kHz loop runs on a thread of its own that needs nothing from
+        the executor (a device whose commands come in-process, from its thread): then only
+        that thread is real time, and it raises itself (:func:`run`)."""
+        return False
+
+
+def fed_in_process(subscription: Any) -> bool:
+    """Whether a subscription of a :class:`GraphNode` gets its messages from an in-process
+    publisher only (no DDS reader): its callback runs in the publishing thread."""
+    return isinstance(subscription, transport.InProcessSubscription) and \
+        subscription.dds is None
+
 
 def spin_nodes(nodes: Sequence[GraphNode], stop: 'StopFlag | threading.Event',
                executor_kind: str | None = None) -> None:
@@ -272,15 +286,17 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
 
     :param executor_kind: ``events`` or ``single``; default from ``EDCC_ROS_EXECUTOR``.
     :param loop_node: a node of the 1 kHz loop, which gets ``EDCC_ROS_RT_PRIORITY``;
-        observers (the recorder) stay at normal priority.
+        observers (the recorder) stay at normal priority. If a node's loop runs alone on its
+        own thread (:meth:`GraphNode.loop_runs_alone`), only that thread is real time: the
+        executor's thread, which serves the parameter services, and the DDS threads stay at
+        normal priority. Otherwise the executor runs the loop, and every thread is.
     """
-    # rclpy's own handlers would shut the context down before we could publish zero torque.
     try:
-        if loop_node:
-            apply_realtime_priority()
+        prio = realtime_priority() if loop_node else 0
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    # rclpy's own handlers would shut the context down before we could publish zero torque.
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopFlag()
@@ -297,6 +313,8 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     try:
         for factory in factories:
             nodes.append(factory())
+        if prio and not any(n.loop_runs_alone() for n in nodes):
+            apply_process_priority()
         spin_nodes(nodes, stop, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

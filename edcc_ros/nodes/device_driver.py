@@ -31,8 +31,9 @@ from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
 from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.drivers import backend_class, make_backend, parse_options
 from edcc_ros.graph import HARDWARE_COMMAND_DELAY
-from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, GraphNode, names_joint, ParameterHelper,
-                                   REALTIME_QOS, run, set_stamp, stamp_ns)
+from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
+                                   GraphNode, names_joint, ParameterHelper, REALTIME_QOS, run,
+                                   set_stamp, stamp_ns)
 
 #: Parameters that may change while running (all others are read-only).
 _MUTABLE = ('max_effort', 'command_timeout')
@@ -56,7 +57,8 @@ class DeviceDriver(GraphNode):
         self._pub = self.create_publisher(JointState, 'joint_states', REALTIME_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '~/diagnostics',
                                                DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, 'effort_command', self._on_command, REALTIME_QOS)
+        self._cmd_sub = self.create_subscription(JointState, 'effort_command', self._on_command,
+                                                 REALTIME_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/emergency_stop', self._on_estop)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -169,9 +171,18 @@ class DeviceDriver(GraphNode):
             core.safety.command_timeout_ns = int(round(changes['command_timeout'] * 1e9))
 
     # -- the real-time loop ----------------------------------------------------------------
+    def loop_runs_alone(self) -> bool:
+        # Commands in-process come in this thread (the chain runs in the publish of a sample).
+        return fed_in_process(self._cmd_sub)
+
     def _loop(self) -> None:
         core = self.core
         try:
+            try:
+                # This thread is the loop: real time whatever the rest of the process is.
+                apply_realtime_priority()
+            except ValueError:
+                pass                  # a bad EDCC_ROS_RT_PRIORITY: run() reports it
             while not self._stop.is_set():
                 try:
                     r = core.run_once()

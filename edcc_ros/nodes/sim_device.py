@@ -41,9 +41,9 @@ from edcc_ros.core.device.loop import DeviceLoop, LOCKSTEP, NEWEST, StampRing, T
 from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant
 from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
-from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, finite_list, GraphNode, MODES,
-                                   names_joint, ParameterHelper, run, sample_qos, set_stamp,
-                                   stamp_ns)
+from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
+                                   finite_list, GraphNode, MODES, names_joint, ParameterHelper,
+                                   run, sample_qos, set_stamp, stamp_ns)
 
 #: Plant parameters of sim_device and the scenario field each defaults from.
 _LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')
@@ -70,7 +70,8 @@ class SimDevice(GraphNode):
         qos = sample_qos(self.mode)
         self._pub = self.create_publisher(JointState, 'joint_states', qos)
         self._timing_pub = self.create_publisher(DiagnosticArray, '~/timing', DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, 'effort_command', self._on_command, qos)
+        self._cmd_sub = self.create_subscription(JointState, 'effort_command', self._on_command,
+                                                 qos)
         self._msg = JointState()
         self._msg.name = [self.joint_name]
         self._msg.position = [0.0]
@@ -281,7 +282,16 @@ class SimDevice(GraphNode):
             return False
         return True
 
+    def loop_runs_alone(self) -> bool:
+        # Real time with commands in-process: they arrive in the loop's own thread.
+        return self.mode == 'realtime' and fed_in_process(self._cmd_sub)
+
     def _realtime_loop(self) -> None:
+        try:
+            # This thread is the loop: real time whatever the rest of the process is.
+            apply_realtime_priority()
+        except ValueError:
+            pass                      # a bad EDCC_ROS_RT_PRIORITY: run() reports it
         period_ns = int(round(self.dt * 1e9))
         margin_ns = int(self._params.values['spin_margin_us'] * 1000)
         wake = self._wake
