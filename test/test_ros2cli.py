@@ -328,11 +328,10 @@ def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
                                     lambda m: samples.append(m.effort[0]), OBSERVER_QOS)
     client.node.create_subscription(JointState, 'passivation/state',
                                     lambda m: methods.append(m.position[METHOD]), OBSERVER_QOS)
-    # rt_priority:=0: under SCHED_FIFO on two shared cores the loop process's parameter
-    # services can go unanswered for minutes (docs/ros2cli.md, known issues); this test is
-    # about the command line and the driver graph, the real-time layout is tested elsewhere.
+    # At the default rt_priority: only the driver's loop thread is real time, and the
+    # parameter services below are served at normal priority (docs/ros2cli.md).
     procs.start('launch', ['launch', 'edcc_ros', 'edcc.launch.py', 'device:=driver',
-                           f'port:={port}', 'enable:=true', 'rt_priority:=0'])
+                           f'port:={port}', 'enable:=true'])
     until(lambda: len(samples) > 500 and len(methods) > 500, 60, 'the loop closed', client)
     # The driver enables itself once connected (enable:=true); the lever then reaches the
     # wall within about 0.1 s of its fall, and from there the loop holds it with torque.
