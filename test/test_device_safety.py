@@ -132,11 +132,32 @@ def test_a_host_stall_between_samples_does_not_trip_the_watchdog():
     for _ in range(10):
         rig.sample(answer=1.0)
     rig.t += 100 * MS
+    rig.mono += 0.1
     for _ in range(10):                        # the backlog, then samples as usual
         rig.sample(answer=1.0)
         assert rig.last == (True, pytest.approx(0.4))
     assert rig.core.status()['watchdog_trips'] == 0 and not rig.core.safety.fault
     assert rig.core.status()['max_sample_gap_ms'] == pytest.approx(101.0)
+
+
+def test_the_watchdog_times_on_the_monotonic_clock_not_the_stamps():
+    """The wall clock the stamps come from steps (NTP, a VM resumed): forward it must not
+    trip the watchdog, backward it must not blind it."""
+    rig = Rig()
+    for _ in range(10):
+        rig.sample(answer=1.0)
+    rig.t += 1000 * MS                         # the wall clock jumps 1 s ahead
+    for _ in range(10):
+        rig.sample(answer=1.0)
+    assert not rig.core.safety.fault and rig.last == (True, pytest.approx(0.4))
+    rig.t -= 5000 * MS                         # and 5 s back; the controller then dies
+    stale = 0
+    while rig.last[1] != 0.0 and stale < 100:
+        rig.sample()
+        stale += 1
+    # The first of these samples went unanswered: zero at the first one more than 5 ms later
+    # (on stamps, it would have waited 5 s).
+    assert stale == 7 and rig.core.safety.fault.startswith('command watchdog')
 
 
 def test_the_watchdog_counts_from_the_oldest_unanswered_sample():

@@ -11,7 +11,8 @@ disable, link error, an exception in the loop (:meth:`fail`) and shutdown (:meth
 The device's own watchdog covers the case where the host cannot send anything at all.
 
 Stamps are integers [ns] from ``clock`` (the wall clock, as ``joint_states`` stamps are in
-real time); link timing uses ``monotonic``.
+real time); link timing and the command watchdog use ``monotonic``, which no clock
+adjustment steps.
 
 **Timed commands** (``command_delay`` = D >= 1, backends with ``timed_commands``): the command
 answering device sample k is sent to act over exactly [k+D, k+D+1] and nowhere else; a sample
@@ -157,6 +158,8 @@ class DriverCore:
         # the device's sample numbers (timed commands name the sample they act at).
         self._ring_ns = [-1] * PUBLISHED_KEPT
         self._ring_seq = [0] * PUBLISHED_KEPT
+        self._ring_mono = [0] * PUBLISHED_KEPT       # when each was published (monotonic)
+        self._latest_mono = 0
         self._ring_next = 0
         self._latest_seq = 0
 
@@ -236,7 +239,8 @@ class DriverCore:
 
     def _process(self, sample: DeviceSample) -> Reading:
         now_ns = self.clock()
-        self._last_sample_time = self.monotonic()
+        self._last_sample_time = mono = self.monotonic()
+        mono_ns = int(mono * 1e9)
         self.samples += 1
         conv = self.conversion
         position = conv.position(sample.counts)
@@ -259,8 +263,9 @@ class DriverCore:
             self.device_watchdog_trips += 1
         r = self.reading
         with self._lock:
-            if self._have_sample and now_ns - self._latest_ns > self.max_sample_gap_ns:
-                self.max_sample_gap_ns = now_ns - self._latest_ns
+            if self._have_sample and mono_ns - self._latest_mono > self.max_sample_gap_ns:
+                self.max_sample_gap_ns = mono_ns - self._latest_mono
+            self._latest_mono = mono_ns
             if rising & STATUS_FAULT:
                 self.device_faults += 1
                 self.safety.latch('device reports a fault')
@@ -272,12 +277,13 @@ class DriverCore:
             i = self._ring_next
             self._ring_ns[i] = now_ns
             self._ring_seq[i] = sample.seq
+            self._ring_mono[i] = mono_ns
             self._ring_next = (i + 1) % PUBLISHED_KEPT
             self._latest_seq = sample.seq
             self._last_counts = sample.counts
             self._have_sample = True
-            out = self.safety.output(now_ns)
-            self.safety.published(now_ns)
+            out = self.safety.output(mono_ns)
+            self.safety.published(mono_ns)
             if self._delay and self.safety.active and out[0]:
                 # Timed: each command went out when it arrived, for its own interval. A
                 # re-send would be for an interval already past (the device drops it).
@@ -332,13 +338,13 @@ class DriverCore:
             # The sample published after the one answered: the watchdog's wait starts there.
             after = (i + 1) % PUBLISHED_KEPT
             verdict = self.safety.accept(stamp_ns, command, self._latest_ns,
-                                         self._ring_ns[after] if after != self._ring_next
-                                         else None)
+                                         self._ring_mono[after] if after != self._ring_next
+                                         else -1)
             if verdict == DROPPED:
                 return verdict
             if saturated:
                 self.saturation_count += 1
-            enable, out = self.safety.output(self._latest_ns)
+            enable, out = self.safety.output(self._latest_mono)
             if self._delay and enable and self.safety.active:
                 apply_at = (seq + self._delay) & 0xFFFF
                 if samples_ahead(apply_at, self._latest_seq) <= 0:

@@ -20,7 +20,10 @@ Losing the link disables (an explicit enable is needed after the reconnect) with
 Commands are matched to samples by stamp (docs/interfaces.md): a command answers the sample
 whose stamp it carries. One answering an older sample than the newest is *late* (applied,
 counted); one older than the last applied, for a sample not published yet, or from before the
-last enable or reset, is *dropped* (counted). Stamps are integers [ns] of one clock.
+last enable or reset, is *dropped* (counted). Stamps are integers [ns] of one clock. The
+watchdog measures its wait on a clock of its own (:meth:`published`, :meth:`output`): a
+monotonic one, so that a step of the wall clock the stamps come from neither trips it nor
+blinds it.
 """
 
 from __future__ import annotations
@@ -56,13 +59,14 @@ class SafetySupervisor:
 
     # -- commands --------------------------------------------------------------------------
     def accept(self, stamp_ns: int, command: float, latest_sample_ns: int,
-               next_sample_ns: int | None = None) -> str:
+               owed_since_ns: int = -1) -> str:
         """Offer a command (actuator units, already saturated) answering sample ``stamp_ns``.
 
         :param latest_sample_ns: stamp of the newest sample published.
-        :param next_sample_ns: stamp of the sample published right after ``stamp_ns`` (the
-            one the controller owes next), if that is not the newest; unknown (None), the
-            watchdog counts from ``stamp_ns`` itself, which trips earlier, never later.
+        :param owed_since_ns: if ``stamp_ns`` is not the newest, when the sample after it
+            was :meth:`published` (watchdog clock): the controller owes that one next. If
+            not given, the wait goes on from the oldest sample owed before (an earlier
+            trip, never a later one).
         :returns: :data:`ACCEPTED`, :data:`LATE` (accepted) or :data:`DROPPED`.
         """
         if (not math.isfinite(command) or abs(command) > 1.0 or stamp_ns > latest_sample_ns
@@ -73,21 +77,22 @@ class SafetySupervisor:
         self._command = command
         self._armed = True
         if stamp_ns < latest_sample_ns:
-            self._owed_ns = stamp_ns if next_sample_ns is None else next_sample_ns
+            if owed_since_ns >= 0:
+                self._owed_ns = owed_since_ns
             self.late_commands += 1
             return LATE
         self._owed_ns = -1
         return ACCEPTED
 
-    def published(self, stamp_ns: int) -> None:
-        """A sample went to the controller: it owes an answer from now, unless it owes one
-        for an earlier sample already."""
+    def published(self, now_ns: int) -> None:
+        """A sample went to the controller at ``now_ns`` (watchdog clock): it owes an answer
+        from now, unless it owes one for an earlier sample already."""
         if self._owed_ns < 0:
-            self._owed_ns = stamp_ns
+            self._owed_ns = now_ns
 
     def output(self, now_ns: int) -> tuple[bool, float]:
-        """(amplifier enable, command in [-1, 1]) to send at the sample stamped ``now_ns``
-        (before it is :meth:`published`)."""
+        """(amplifier enable, command in [-1, 1]) to send at a sample that came at ``now_ns``
+        (watchdog clock), before it is :meth:`published`."""
         if not self.enabled or self.fault:
             return False, 0.0
         if not self._armed:
