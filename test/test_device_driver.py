@@ -405,7 +405,8 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
           f'[{" ".join(f"{e * 1e3:+.4f}" for e in energy[exits])}] mJ (min '
           f'over the run {energy.min() * 1e3:.3g} mJ); passivation answered {rec.steps} '
           f'samples; device intervals without a timed command {d["device_missed"]}, missed '
-          f'deadlines {d["missed_deadlines"]}, watchdog trips {d["watchdog_trips"]}')
+          f'deadlines {d["missed_deadlines"]}, watchdog trips {d["watchdog_trips"]}, longest '
+          f'host stall {d["max_sample_gap_ms"]} ms, link errors {d["link_errors"]}')
     assert n >= 3000 and x.max() > sc.surface
     assert len(energy) == n and np.all(np.isfinite(energy))
     count = conv.resolution * conv.max_effort

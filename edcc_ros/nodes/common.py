@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -124,6 +125,27 @@ def names_joint(names: Sequence[str], joint: str) -> bool:
 
 def finite_list(values: Sequence[float]) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+class Throttle:
+    """True at most once per ``period_s``, checked before a message is formatted or logged.
+
+    rclpy's own ``throttle_duration_sec`` looks its caller up with ``inspect`` on every call,
+    throttled or not: about 0.2 ms, tens of ms the first time, on the loop's thread when a
+    node rejects samples in-process (the passivation rejected 2000 at the held start of an
+    emulator run).
+    """
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self._next_ns = 0
+
+    def ready(self) -> bool:
+        now = time.monotonic_ns()
+        if now < self._next_ns:
+            return False
+        self._next_ns = now + self.period_ns
+        return True
 
 
 class ParameterHelper:
@@ -313,6 +335,11 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     try:
         for factory in factories:
             nodes.append(factory())
+        # What exists now lives as long as the process: out of the collector's way, so that
+        # a full collection (10 ms in a loop process, holding the GIL the loop's thread
+        # needs) walks only what the run allocates. No collection first: it would stall a
+        # device thread already running.
+        gc.freeze()
         if prio and not any(n.loop_runs_alone() for n in nodes):
             apply_process_priority()
         spin_nodes(nodes, stop, executor_kind)

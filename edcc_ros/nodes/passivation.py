@@ -26,7 +26,7 @@ from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.validation import non_negative
 from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
                                    observer_qos, ParameterHelper, run, sample_qos,
-                                   stamp_ns)
+                                   stamp_ns, Throttle)
 
 #: Unmatched messages kept while waiting for their partner; older ones are discarded.
 _PENDING = 64
@@ -89,6 +89,7 @@ class PassivationNode(GraphNode):
         self.joint_name: str = v['joint_name']
         self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'superseded': 0,
                                         'unmatched': 0}
+        self._reject_log = Throttle(1.0)
         self.switches: list[tuple[int, str, str]] = []
         # Environment answers waiting for their joint state, and the newest joint state.
         self._env: dict[int, JointState] = {}
@@ -151,8 +152,8 @@ class PassivationNode(GraphNode):
     # -- samples -----------------------------------------------------------------------
     def _reject(self, reason: str) -> None:
         self.dropped[reason] += 1
-        self.get_logger().warn(f'dropping {reason} message ({self.dropped[reason]} so far)',
-                               throttle_duration_sec=1.0)
+        if self._reject_log.ready():
+            self.get_logger().warn(f'dropping {reason} message ({self.dropped[reason]} so far)')
 
     def _on_joint_state(self, msg: JointState) -> None:
         if (len(msg.position) != 1 or len(msg.velocity) != 1 or len(msg.effort) != 1
