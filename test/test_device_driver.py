@@ -377,6 +377,8 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     finally:
         procs.stop_all()
     assert 'Traceback' not in procs.log('loop')
+    # Not even while it stopped: the signal ends the device loop with the chain it cuts.
+    assert 'command watchdog' not in procs.log('loop')
     import numpy as np
     rec = build_record([s for s in js if s[0] > start_ns], [s for s in states
                                                             if s[0] > start_ns])
@@ -416,4 +418,9 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     assert len(exits) >= 3
     assert energy[exits].min() >= -tolerance, energy[exits]
     assert np.mean(energy[exits] >= -count) >= 0.75, energy[exits]
+    # The in-process chain answers every sample in the thread that publishes it, so no
+    # sample may wait for its answer: a trip is a defect of the loop. A host stall between
+    # samples (max_sample_gap_ms; up to 60-130 ms seen here, the driver thread waiting in
+    # the kernel for the kworker that moves pty bytes) is not one, and no longer trips it
+    # (docs/device-driver.md, "Timing"); the device gave those intervals zero.
     assert int(d['watchdog_trips']) == 0

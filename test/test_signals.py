@@ -162,6 +162,10 @@ def test_ctrl_c_to_the_group_of_run_experiment_ends_it_cleanly(tmp_path, ros, ru
     if run == 'emulator':
         applied = np.load(out / 'device.npz')['applied']
         assert applied.size > 0 and applied[-1] == 0
+        # An orderly stop is not a fault: the driver's loop ends at the signal, with the
+        # in-process chain it cuts, instead of running on unanswered into its watchdog.
+        log = (out / 'virtual_environment+passivation+device_driver.log').read_text()
+        assert 'command watchdog' not in log, log
 
 
 def test_sigkill_of_the_runner_stops_every_child_and_the_device_ends_at_zero(tmp_path, ros):

@@ -26,6 +26,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
+from edcc_ros import transport
 from edcc_ros.core.device.conversion import DECODINGS, JointConversion
 from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
 from edcc_ros.core.device.protocol import TIMED_WINDOW
@@ -183,7 +184,10 @@ class DeviceDriver(GraphNode):
                 apply_realtime_priority()
             except ValueError:
                 pass                  # a bad EDCC_ROS_RT_PRIORITY: run() reports it
-            while not self._stop.is_set():
+            # A signal cuts the in-process chain at once (transport.interrupt): no sample is
+            # answered after it, so the loop ends there with zero torque, rather than run on
+            # until on_shutdown and latch a command watchdog trip over an orderly stop.
+            while not self._stop.is_set() and not transport.interrupted():
                 try:
                     r = core.run_once()
                     self._report_changes()
