@@ -70,8 +70,9 @@ def launch_arguments() -> list[LaunchArgument]:
                        'connection; false starts disabled until ~/enable (std_srvs/SetBool)',
                        ('true', 'false')),
         LaunchArgument('rt_priority', '20', 'device:=driver: SCHED_FIFO priority of the loop '
-                       'process (EDCC_ROS_RT_PRIORITY); 0 off; refused without the privilege, '
-                       'then normal priority'),
+                       "process's loop thread (EDCC_ROS_RT_PRIORITY; its parameter services "
+                       'stay at normal priority); 0 off; refused without the privilege, then '
+                       'normal priority'),
     ]
 
 
