@@ -192,9 +192,12 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     assert rec[fresh].time < t_kill + TIMEOUT and all(map(active, rec[fresh:first_zero]))
     # Counted on the device's own sample clock, the one "one sample" refers to: the emulated
     # device's ticks can run a little late against the wall clock on a shared machine (seen
-    # once: 100 ticks took 101.2 ms). The timeout, one sample for the trip to be seen (it
-    # fires at the first sample past it), and the device's count includes that sample.
-    assert ticks <= round(TIMEOUT / DT) + 2
+    # once: 100 ticks took 101.2 ms). From the first unanswered sample: the timeout, one
+    # sample for the trip to be seen (it fires at the first sample past it), the device's
+    # count includes that sample, and one for the zero to reach the device. (Counted from the
+    # fresh command's arrival, as before the watchdog waited from the unanswered sample, the
+    # controller's own latency of about a sample stood for the last.)
+    assert ticks <= round(TIMEOUT / DT) + 3
     after = [r for r in rec if r.time > rec[first_zero].time]
     assert not any(active(r) for r in after if r.time < t_reset)
     assert any(active(r) for r in after if r.time > t_reset)

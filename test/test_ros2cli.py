@@ -106,12 +106,13 @@ class Procs:
         self.cli, self.tmp = cli, tmp
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
-    def start(self, name: str, args: list[str], ros2: bool = True) -> subprocess.Popen[bytes]:
+    def start(self, name: str, args: list[str], ros2: bool = True,
+              env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         with open(self.tmp / f'{name}.log', 'wb') as log:
             cmd = [str(self.cli.ros2), *args] if ros2 else args
             self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                                env=self.cli.env, cwd=self.tmp,
-                                                start_new_session=True)
+                                                env={**self.cli.env, **(env or {})},
+                                                cwd=self.tmp, start_new_session=True)
         return self.procs[name]
 
     def log(self, name: str) -> str:
@@ -318,9 +319,12 @@ def param_dump(cli: Cli, node: str) -> dict:
 def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
         cli, procs, client, tmp_path):
     port = tmp_path / 'device'
+    # Above the loop's thread (rt_priority 20), as run_experiment runs it: a device keeps its
+    # own clock, and an emulator below the loop is starved by it on a loaded machine (no
+    # sample for link_timeout, the link drops).
     procs.start('emulator', [sys.executable, str(ROOT / 'scripts' / 'device_emulator'),
                              '--link', str(port), '--log', str(tmp_path / 'commands.csv')],
-                ros2=False)
+                ros2=False, env={'EDCC_ROS_RT_PRIORITY': '30'})
     until(port.exists, 30, 'the emulator port')
     samples: list[float] = []
     methods: list[float] = []
