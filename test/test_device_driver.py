@@ -17,6 +17,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.scenarios import get_scenario
+from edcc_ros.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
 from edcc_ros.tools.device_emulator import CommandRecord, DeviceEmulator
 from graph_helpers import ROOT, RosClient
@@ -108,6 +109,12 @@ class Diagnostics:
                 if isinstance(st.level, bytes) else int(st.level)
 
 
+def emu_handshakes(procs):
+    """Handshakes the emulator process reported at its exit."""
+    import re
+    return int(re.search(r'(\d+) handshakes', procs.log('emulator')).group(1))
+
+
 def read_log(path):
     """The emulator's CSV log of the commands it received."""
     rows = path.read_text().splitlines()[1:]
@@ -173,13 +180,24 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     # Fresh commands all differ (the controller steps its effort); re-sent ones repeat it.
     fresh = max(i for i in range(1, first_zero) if rec[i].command != rec[i - 1].command)
     delay = rec[first_zero].time - rec[fresh].time
-    ticks = rec[first_zero].tick - rec[fresh].tick
-    print(f'last fresh command to first zero: {delay * 1e3:.2f} ms, {ticks} device samples')
+    # The watchdog waits from the first sample the controller did not answer: the one after
+    # the sample the last fresh command answered (a timed command names its interval,
+    # answered sample + command_delay). One session, so the device's sample numbers are its
+    # ticks.
+    unanswered = rec[fresh].apply_at - HARDWARE_COMMAND_DELAY + 1
+    ticks = rec[first_zero].tick - unanswered
+    print(f'last fresh command to first zero: {delay * 1e3:.2f} ms; first unanswered sample '
+          f'to the zero at the device: {ticks} device samples')
+    assert rec[fresh].apply_at >= 0 and emu_handshakes(procs) == 1
     assert rec[fresh].time < t_kill + TIMEOUT and all(map(active, rec[fresh:first_zero]))
     # Counted on the device's own sample clock, the one "one sample" refers to: the emulated
     # device's ticks can run a little late against the wall clock on a shared machine (seen
-    # once: 100 ticks took 101.2 ms).
-    assert ticks <= round(TIMEOUT / DT) + 1
+    # once: 100 ticks took 101.2 ms). From the first unanswered sample: the timeout, one
+    # sample for the trip to be seen (it fires at the first sample past it), the device's
+    # count includes that sample, and one for the zero to reach the device. (Counted from the
+    # fresh command's arrival, as before the watchdog waited from the unanswered sample, the
+    # controller's own latency of about a sample stood for the last.)
+    assert ticks <= round(TIMEOUT / DT) + 3
     after = [r for r in rec if r.time > rec[first_zero].time]
     assert not any(active(r) for r in after if r.time < t_reset)
     assert any(active(r) for r in after if r.time > t_reset)
@@ -242,6 +260,50 @@ def test_emergency_stop_and_rejected_parameters(emulator, procs, ros):
     driver.send_signal(signal.SIGTERM)
     assert driver.wait(timeout=10) == 0
     assert 'Traceback' not in procs.log('driver')
+
+
+@pytest.mark.timeout(90)
+def test_only_the_loop_thread_is_real_time_and_parameter_calls_answer(
+        tmp_path, emulator, procs, ros):
+    """The device's chain in one process under EDCC_ROS_RT_PRIORITY, as the device recipe
+    runs it: only the driver's loop thread is SCHED_FIFO. The executor's thread, which serves
+    the parameter services, and the DDS threads are not, so a parameter call is answered
+    while the loop runs (under SCHED_FIFO for the whole process one could starve on 2
+    cores: docs/ros2cli.md)."""
+    from edcc_ros.graph import scenario_parameters, use_hardware, write_params_file
+    sc = get_scenario('pendulum')
+    params = scenario_parameters(sc, 'edcc', mode='realtime')
+    use_hardware(params, sc, emulator.port, auto_enable=True)
+    pfile = write_params_file(tmp_path / 'params.yaml', params)
+    loop = procs.start('loop', ['-m', 'edcc_ros.nodes.compose', 'virtual_environment',
+                                'passivation', 'device_driver', '--ros-args', '--params-file',
+                                str(pfile)], env={'EDCC_ROS_RT_PRIORITY': '20'})
+    wait_for(ros, lambda: sum(map(active, emulator.commands())) > 300, 60, 'torque flowing')
+    if 'refused' in procs.log('loop'):
+        pytest.skip('SCHED_FIFO refused on this machine (needs root or an rtprio limit)')
+    policies = {}
+    for tid in os.listdir(f'/proc/{loop.pid}/task'):
+        try:
+            policies[int(tid)] = os.sched_getscheduler(int(tid))
+        except OSError:
+            pass                                  # a thread that ended meanwhile
+    fifo = [t for t, p in policies.items() if p == os.SCHED_FIFO]
+    assert policies[loop.pid] == os.SCHED_OTHER, 'the executor thread is real time'
+    assert len(fifo) == 1 and len(policies) > 3, policies
+    n = len(emulator.commands())
+    t0 = time.monotonic()
+    ok = ros.set_parameter('passivation', 'method', 'tdpa')
+    assert ok.successful, ok.reason
+    assert ros.get_parameter('passivation', 'method') == 'tdpa'
+    elapsed = time.monotonic() - t0
+    assert elapsed < 5.0, f'parameter calls took {elapsed:.1f} s'
+    # The loop kept running meanwhile: enabled timed commands, one per sample.
+    wait_for(ros, lambda: len(emulator.commands()) > n + 300, 10, 'commands after the calls')
+    assert all(r.enable and r.apply_at >= 0 for r in emulator.commands()[n:n + 300])
+    loop.send_signal(signal.SIGINT)
+    assert loop.wait(timeout=10) == 0
+    assert 'Traceback' not in procs.log('loop')
+    assert not active(emulator.commands()[-1])
 
 
 def test_a_bad_parameter_stops_the_driver_with_a_reason(tmp_path, procs):
@@ -318,6 +380,8 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     finally:
         procs.stop_all()
     assert 'Traceback' not in procs.log('loop')
+    # Not even while it stopped: the signal ends the device loop with the chain it cuts.
+    assert 'command watchdog' not in procs.log('loop')
     import numpy as np
     rec = build_record([s for s in js if s[0] > start_ns], [s for s in states
                                                             if s[0] > start_ns])
@@ -346,7 +410,8 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
           f'[{" ".join(f"{e * 1e3:+.4f}" for e in energy[exits])}] mJ (min '
           f'over the run {energy.min() * 1e3:.3g} mJ); passivation answered {rec.steps} '
           f'samples; device intervals without a timed command {d["device_missed"]}, missed '
-          f'deadlines {d["missed_deadlines"]}, watchdog trips {d["watchdog_trips"]}')
+          f'deadlines {d["missed_deadlines"]}, watchdog trips {d["watchdog_trips"]}, longest '
+          f'host stall {d["max_sample_gap_ms"]} ms, link errors {d["link_errors"]}')
     assert n >= 3000 and x.max() > sc.surface
     assert len(energy) == n and np.all(np.isfinite(energy))
     count = conv.resolution * conv.max_effort
@@ -356,4 +421,9 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     assert len(exits) >= 3
     assert energy[exits].min() >= -tolerance, energy[exits]
     assert np.mean(energy[exits] >= -count) >= 0.75, energy[exits]
+    # The in-process chain answers every sample in the thread that publishes it, so no
+    # sample may wait for its answer: a trip is a defect of the loop. A host stall between
+    # samples (max_sample_gap_ms; up to 60-130 ms seen here, the driver thread waiting in
+    # the kernel for the kworker that moves pty bytes) is not one, and no longer trips it
+    # (docs/device-driver.md, "Timing"); the device gave those intervals zero.
     assert int(d['watchdog_trips']) == 0

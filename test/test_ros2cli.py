@@ -106,12 +106,13 @@ class Procs:
         self.cli, self.tmp = cli, tmp
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
-    def start(self, name: str, args: list[str], ros2: bool = True) -> subprocess.Popen[bytes]:
+    def start(self, name: str, args: list[str], ros2: bool = True,
+              env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         with open(self.tmp / f'{name}.log', 'wb') as log:
             cmd = [str(self.cli.ros2), *args] if ros2 else args
             self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                                env=self.cli.env, cwd=self.tmp,
-                                                start_new_session=True)
+                                                env={**self.cli.env, **(env or {})},
+                                                cwd=self.tmp, start_new_session=True)
         return self.procs[name]
 
     def log(self, name: str) -> str:
@@ -318,9 +319,12 @@ def param_dump(cli: Cli, node: str) -> dict:
 def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
         cli, procs, client, tmp_path):
     port = tmp_path / 'device'
+    # Above the loop's thread (rt_priority 20), as run_experiment runs it: a device keeps its
+    # own clock, and an emulator below the loop is starved by it on a loaded machine (no
+    # sample for link_timeout, the link drops).
     procs.start('emulator', [sys.executable, str(ROOT / 'scripts' / 'device_emulator'),
                              '--link', str(port), '--log', str(tmp_path / 'commands.csv')],
-                ros2=False)
+                ros2=False, env={'EDCC_ROS_RT_PRIORITY': '30'})
     until(port.exists, 30, 'the emulator port')
     samples: list[float] = []
     methods: list[float] = []
@@ -328,11 +332,10 @@ def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
                                     lambda m: samples.append(m.effort[0]), OBSERVER_QOS)
     client.node.create_subscription(JointState, 'passivation/state',
                                     lambda m: methods.append(m.position[METHOD]), OBSERVER_QOS)
-    # rt_priority:=0: under SCHED_FIFO on two shared cores the loop process's parameter
-    # services can go unanswered for minutes (docs/ros2cli.md, known issues); this test is
-    # about the command line and the driver graph, the real-time layout is tested elsewhere.
+    # At the default rt_priority: only the driver's loop thread is real time, and the
+    # parameter services below are served at normal priority (docs/ros2cli.md).
     procs.start('launch', ['launch', 'edcc_ros', 'edcc.launch.py', 'device:=driver',
-                           f'port:={port}', 'enable:=true', 'rt_priority:=0'])
+                           f'port:={port}', 'enable:=true'])
     until(lambda: len(samples) > 500 and len(methods) > 500, 60, 'the loop closed', client)
     # The driver enables itself once connected (enable:=true); the lever then reaches the
     # wall within about 0.1 s of its fall, and from there the loop holds it with torque.

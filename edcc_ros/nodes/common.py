@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -23,7 +24,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 
 # Re-exported: the nodes' run() and the tools use them from here.
-from edcc_ros.realtime import apply_realtime_priority, realtime_priority  # noqa: F401
+from edcc_ros.realtime import (apply_process_priority, apply_realtime_priority,  # noqa: F401
+                                realtime_priority)
 from edcc_ros import transport
 from edcc_ros.stopflag import StopFlag
 
@@ -123,6 +125,27 @@ def names_joint(names: Sequence[str], joint: str) -> bool:
 
 def finite_list(values: Sequence[float]) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+class Throttle:
+    """True at most once per ``period_s``, checked before a message is formatted or logged.
+
+    rclpy's own ``throttle_duration_sec`` looks its caller up with ``inspect`` on every call,
+    throttled or not: about 0.2 ms, tens of ms the first time, on the loop's thread when a
+    node rejects samples in-process (the passivation rejected 2000 at the held start of an
+    emulator run).
+    """
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self._next_ns = 0
+
+    def ready(self) -> bool:
+        now = time.monotonic_ns()
+        if now < self._next_ns:
+            return False
+        self._next_ns = now + self.period_ns
+        return True
 
 
 class ParameterHelper:
@@ -249,6 +272,19 @@ class GraphNode(Node):
     def on_shutdown(self) -> None:
         """Called once before the node is destroyed (publish a last zero command, close files)."""
 
+    def loop_runs_alone(self) -> bool:
+        """Whether this node's 1 kHz loop runs on a thread of its own that needs nothing from
+        the executor (a device whose commands come in-process, from its thread): then only
+        that thread is real time, and it raises itself (:func:`run`)."""
+        return False
+
+
+def fed_in_process(subscription: Any) -> bool:
+    """Whether a subscription of a :class:`GraphNode` gets its messages from an in-process
+    publisher only (no DDS reader): its callback runs in the publishing thread."""
+    return isinstance(subscription, transport.InProcessSubscription) and \
+        subscription.dds is None
+
 
 def spin_nodes(nodes: Sequence[GraphNode], stop: 'StopFlag | threading.Event',
                executor_kind: str | None = None) -> None:
@@ -272,15 +308,17 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
 
     :param executor_kind: ``events`` or ``single``; default from ``EDCC_ROS_EXECUTOR``.
     :param loop_node: a node of the 1 kHz loop, which gets ``EDCC_ROS_RT_PRIORITY``;
-        observers (the recorder) stay at normal priority.
+        observers (the recorder) stay at normal priority. If a node's loop runs alone on its
+        own thread (:meth:`GraphNode.loop_runs_alone`), only that thread is real time: the
+        executor's thread, which serves the parameter services, and the DDS threads stay at
+        normal priority. Otherwise the executor runs the loop, and every thread is.
     """
-    # rclpy's own handlers would shut the context down before we could publish zero torque.
     try:
-        if loop_node:
-            apply_realtime_priority()
+        prio = realtime_priority() if loop_node else 0
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    # rclpy's own handlers would shut the context down before we could publish zero torque.
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopFlag()
@@ -297,6 +335,13 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     try:
         for factory in factories:
             nodes.append(factory())
+        # What exists now lives as long as the process: out of the collector's way, so that
+        # a full collection (10 ms in a loop process, holding the GIL the loop's thread
+        # needs) walks only what the run allocates. No collection first: it would stall a
+        # device thread already running.
+        gc.freeze()
+        if prio and not any(n.loop_runs_alone() for n in nodes):
+            apply_process_priority()
         spin_nodes(nodes, stop, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

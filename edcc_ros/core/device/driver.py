@@ -11,7 +11,8 @@ disable, link error, an exception in the loop (:meth:`fail`) and shutdown (:meth
 The device's own watchdog covers the case where the host cannot send anything at all.
 
 Stamps are integers [ns] from ``clock`` (the wall clock, as ``joint_states`` stamps are in
-real time); link timing uses ``monotonic``.
+real time); link timing and the command watchdog use ``monotonic``, which no clock
+adjustment steps.
 
 **Timed commands** (``command_delay`` = D >= 1, backends with ``timed_commands``): the command
 answering device sample k is sent to act over exactly [k+D, k+D+1] and nowhere else; a sample
@@ -134,6 +135,9 @@ class DriverCore:
         self.missed_deadlines = 0
         self.device_missed = 0
         self.device_late = 0
+        #: The longest the host went between two samples of one connection [ns]: a stall of
+        #: the host or of the link (the device kept sampling), seen as device_missed.
+        self.max_sample_gap_ns = 0
         if config.command_delay and not backend.timed_commands:
             raise ValueError(f'command_delay={config.command_delay} needs a backend with timed '
                              f'commands; {type(backend).__name__} has none (set 0)')
@@ -154,6 +158,8 @@ class DriverCore:
         # the device's sample numbers (timed commands name the sample they act at).
         self._ring_ns = [-1] * PUBLISHED_KEPT
         self._ring_seq = [0] * PUBLISHED_KEPT
+        self._ring_mono = [0] * PUBLISHED_KEPT       # when each was published (monotonic)
+        self._latest_mono = 0
         self._ring_next = 0
         self._latest_seq = 0
 
@@ -233,7 +239,8 @@ class DriverCore:
 
     def _process(self, sample: DeviceSample) -> Reading:
         now_ns = self.clock()
-        self._last_sample_time = self.monotonic()
+        self._last_sample_time = mono = self.monotonic()
+        mono_ns = int(mono * 1e9)
         self.samples += 1
         conv = self.conversion
         position = conv.position(sample.counts)
@@ -256,6 +263,9 @@ class DriverCore:
             self.device_watchdog_trips += 1
         r = self.reading
         with self._lock:
+            if self._have_sample and mono_ns - self._latest_mono > self.max_sample_gap_ns:
+                self.max_sample_gap_ns = mono_ns - self._latest_mono
+            self._latest_mono = mono_ns
             if rising & STATUS_FAULT:
                 self.device_faults += 1
                 self.safety.latch('device reports a fault')
@@ -267,11 +277,13 @@ class DriverCore:
             i = self._ring_next
             self._ring_ns[i] = now_ns
             self._ring_seq[i] = sample.seq
+            self._ring_mono[i] = mono_ns
             self._ring_next = (i + 1) % PUBLISHED_KEPT
             self._latest_seq = sample.seq
             self._last_counts = sample.counts
             self._have_sample = True
-            out = self.safety.output(now_ns)
+            out = self.safety.output(mono_ns)
+            self.safety.published(mono_ns)
             if self._delay and self.safety.active and out[0]:
                 # Timed: each command went out when it arrived, for its own interval. A
                 # re-send would be for an interval already past (the device drops it).
@@ -288,15 +300,15 @@ class DriverCore:
             r.effort = conv.effort(sample.applied)
         return r
 
-    def _sample_seq(self, stamp_ns: int) -> int:
-        """The device seq of the published sample stamped ``stamp_ns``, or -1 (newest first:
+    def _sample_index(self, stamp_ns: int) -> int:
+        """The ring index of the published sample stamped ``stamp_ns``, or -1 (newest first:
         a command nearly always answers one of the last few)."""
         ring_ns = self._ring_ns
         i = self._ring_next
         for _ in range(PUBLISHED_KEPT):
             i = (i - 1) % PUBLISHED_KEPT
             if ring_ns[i] == stamp_ns:
-                return self._ring_seq[i]
+                return i
             if ring_ns[i] < stamp_ns:
                 return -1      # stamps increase: it is not further back either
         return -1
@@ -318,16 +330,21 @@ class DriverCore:
         check, and send at once (the loop re-sends it each sample while it is fresh)."""
         command, saturated = self.conversion.command(effort)
         with self._lock:
-            seq = self._sample_seq(stamp_ns) if math.isfinite(effort) else -1
-            if seq < 0:
+            i = self._sample_index(stamp_ns) if math.isfinite(effort) else -1
+            if i < 0:
                 self.safety.dropped_commands += 1
                 return DROPPED
-            verdict = self.safety.accept(stamp_ns, command, self._latest_ns)
+            seq = self._ring_seq[i]
+            # The sample published after the one answered: the watchdog's wait starts there.
+            after = (i + 1) % PUBLISHED_KEPT
+            verdict = self.safety.accept(stamp_ns, command, self._latest_ns,
+                                         self._ring_mono[after] if after != self._ring_next
+                                         else -1)
             if verdict == DROPPED:
                 return verdict
             if saturated:
                 self.saturation_count += 1
-            enable, out = self.safety.output(self._latest_ns)
+            enable, out = self.safety.output(self._latest_mono)
             if self._delay and enable and self.safety.active:
                 apply_at = (seq + self._delay) & 0xFFFF
                 if samples_ahead(apply_at, self._latest_seq) <= 0:
@@ -412,6 +429,7 @@ class DriverCore:
                 'commands_sent': self.commands_sent,
                 'command_delay': self._delay, 'missed_deadlines': self.missed_deadlines,
                 'device_missed': self.device_missed, 'device_late': self.device_late,
+                'max_sample_gap_ms': round(self.max_sample_gap_ns * 1e-6, 3),
                 'zero_offset_counts': self.conversion.zero_offset_counts,
             }
             out.update(self.backend.counters())
