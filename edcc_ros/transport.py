@@ -35,6 +35,7 @@ from typing import Any, Callable
 
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.publisher import Publisher
+from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import serialize_message
 
 from edcc_ros.stopflag import StopFlag
@@ -47,6 +48,9 @@ EGRESS_BATCH = 64
 WRITE_GIVE_UP_S = 30.0
 #: Serialized copies remembered per topic to recognise them when they come back over DDS.
 RECENT = 1024
+#: How long a publisher trusts its count of matched DDS readers [ns]: a reader matched since
+#: may miss up to this long of messages, as if its discovery had taken that much longer.
+COUNT_REFRESH_NS = 10_000_000
 
 
 def enabled() -> bool:
@@ -60,7 +64,8 @@ def enabled() -> bool:
 class _Topic:
     """The in-process endpoints of one resolved topic name."""
 
-    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers', 'recent', 'filtering')
+    __slots__ = ('name', 'publishers', 'subscriptions', 'receivers', 'recent', 'filtering',
+                 'delivered')
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -76,13 +81,15 @@ class _Topic:
         #: whether a filtered DDS reader exists (see :func:`refresh`): only then must a publish
         #: remember its copy, so the common case does no hashing per sample
         self.filtering = False
+        #: callbacks called in-process (a message to two subscriptions counts twice)
+        self.delivered = 0
 
 
 class InProcessSubscription:
     """A subscription as the registry knows it: its callback and, while it needs one, its
     DDS reader."""
 
-    __slots__ = ('node', 'msg_type', 'callback', 'dds', 'topic', 'received', 'make_dds')
+    __slots__ = ('node', 'msg_type', 'callback', 'dds', 'topic', 'make_dds')
 
     def __init__(self, node: Any, msg_type: Any, callback: Callable[[Any], None],
                  dds: Any, topic: str, make_dds: Callable[..., Any]) -> None:
@@ -93,8 +100,6 @@ class InProcessSubscription:
         self.topic = topic
         #: ``make_dds()`` creates its DDS reader; ``make_dds(raw_callback)`` a raw one
         self.make_dds = make_dds
-        #: messages delivered in-process
-        self.received = 0
 
 
 class Registry:
@@ -116,7 +121,7 @@ class Registry:
         (an in-process publisher of their type now feeds them)."""
         types = {p.msg_type for p in t.publishers}
         connected = [s for s in t.subscriptions if s.msg_type in types]
-        t.receivers = tuple(_counting(s) for s in connected)
+        t.receivers = tuple(s.callback for s in connected)
         return [s for s in connected if s.dds is not None]
 
     def add_publisher(self, pub: 'InProcessPublisher', name: str) -> list[InProcessSubscription]:
@@ -143,21 +148,12 @@ class Registry:
                 self._connect(t)
 
     def counts(self) -> dict[str, dict[str, int]]:
-        """Per topic: in-process publishers, subscriptions and messages delivered."""
+        """Per topic: in-process publishers, subscriptions and callbacks delivered."""
         with self._lock:
             return {name: {'publishers': len(t.publishers),
                            'subscriptions': len(t.subscriptions),
-                           'delivered': sum(s.received for s in t.subscriptions)}
+                           'delivered': t.delivered}
                     for name, t in self.topics.items() if t.publishers or t.subscriptions}
-
-
-def _counting(sub: InProcessSubscription) -> Callable[[Any], None]:
-    callback = sub.callback
-
-    def deliver(msg: Any) -> None:
-        sub.received += 1
-        callback(msg)
-    return deliver
 
 
 _registries: dict[int, tuple[Any, Registry]] = {}
@@ -179,8 +175,8 @@ class _Thread(threading.local):
     def __init__(self) -> None:
         #: whether this thread is delivering (a publish now is queued behind it)
         self.active = False
-        #: deliveries published from within a delivery: (receivers, message)
-        self.queue: deque[tuple[tuple[Callable[[Any], None], ...], Any]] = deque()
+        #: deliveries published from within a delivery: (topic, receivers, message)
+        self.queue: deque[tuple[_Topic, tuple[Callable[[Any], None], ...], Any]] = deque()
         #: DDS writes waiting for the in-process deliveries to finish: (publisher, bytes)
         self.egress: list[tuple[InProcessPublisher, bytes]] = []
 
@@ -209,40 +205,68 @@ class InProcessPublisher(Publisher):
 
     _topic: _Topic | None = None
     _node: Any = None
+    #: the CDR of a message for its DDS copy (:func:`_encoder`); None: rclpy converts it
+    _encode: Callable[[Any], bytes] | None = None
+    #: whether a message nobody reads on DDS may be dropped (volatile: a reader matched
+    #: later would not get it anyway)
+    _volatile = False
+    #: matched DDS readers, as last asked (:meth:`_dds_readers`), and when to ask again
+    _dds_count = 0
+    _dds_next = 0
+
+    def _dds_readers(self) -> int:
+        """Matched DDS readers (other processes), asked at most every ``COUNT_REFRESH_NS``:
+        the question costs about 1 us, and a reader is matched asynchronously anyway."""
+        now = time.monotonic_ns()
+        if now >= self._dds_next:
+            self._dds_count = super().get_subscription_count()
+            self._dds_next = now + COUNT_REFRESH_NS
+        return self._dds_count
 
     def publish(self, msg: Any) -> None:
         topic = self._topic
-        receivers = topic.receivers if topic is not None else ()
-        if not receivers or isinstance(msg, bytes):
+        if topic is None or isinstance(msg, bytes):
             self._write(msg)
             return
-        assert topic is not None
         th = _thread
-        if super().get_subscription_count():
-            # A snapshot for the DDS subscribers, taken before anyone can change ``msg``.
-            raw = serialize_message(msg)
+        receivers = topic.receivers
+        if self._dds_readers() or not self._volatile:
+            # The DDS copy: a snapshot taken before anyone can change ``msg``, written once
+            # this thread's in-process deliveries are done (after the command). None is
+            # needed when no reader is matched and none would get it later (volatile).
+            encode = self._encode
+            raw = encode(msg) if encode is not None else serialize_message(msg)
+            if not receivers and not th.active:
+                self._write(raw)
+                return
             th.egress.append((self, raw))
             if topic.filtering:
                 recent = topic.recent
                 recent[raw] = None
                 if len(recent) > RECENT:
                     del recent[next(iter(recent))]
+        if not receivers:
+            return
         if th.active:
             # Published from within a delivery: delivered after it, breadth first (a
             # lockstep cycle stays flat, and no receiver sees a message change under it).
-            th.queue.append((receivers, msg))
+            th.queue.append((topic, receivers, msg))
             return
         th.active = True
         try:
+            topic.delivered += len(receivers)
             for callback in receivers:
                 callback(msg)
             queue = th.queue
+            egress = th.egress
             while queue and not _interrupted.is_set():
-                receivers, msg = queue.popleft()
+                topic, receivers, msg = queue.popleft()
+                topic.delivered += len(receivers)
                 for callback in receivers:
                     callback(msg)
-                if len(th.egress) >= EGRESS_BATCH:
+                if len(egress) >= EGRESS_BATCH:
                     _flush(th)
+                    egress = th.egress
             queue.clear()
         finally:
             th.active = False
@@ -252,7 +276,9 @@ class InProcessPublisher(Publisher):
     def get_subscription_count(self) -> int:
         """Matched subscriptions: on DDS (other processes) and in this process."""
         topic = self._topic
-        return super().get_subscription_count() + (len(topic.receivers) if topic else 0)
+        dds = super().get_subscription_count()
+        self._dds_count, self._dds_next = dds, time.monotonic_ns() + COUNT_REFRESH_NS
+        return dds + (len(topic.receivers) if topic else 0)
 
     def _write(self, msg: Any) -> None:
         """Publish on DDS; a KEEP_ALL writer whose reader is full blocks, then fails with a
@@ -302,11 +328,21 @@ def _flush(th: _Thread) -> None:
             pub._write(raw)
 
 
+def _encoder(msg_type: Any) -> Callable[[Any], bytes] | None:
+    """The fast CDR of ``msg_type`` (edcc_ros/cdr.py), None where there is none."""
+    from sensor_msgs.msg import JointState
+
+    from edcc_ros.cdr import JointStateEncoder
+    return JointStateEncoder().encode if msg_type is JointState else None
+
+
 def attach(node: Any, pub: InProcessPublisher, topic: str) -> None:
     """Register a publisher of ``node`` created on ``topic`` (not yet resolved)."""
     pub._node = node
     if not enabled():
         return
+    pub._encode = _encoder(pub.msg_type)
+    pub._volatile = pub.qos_profile.durability == DurabilityPolicy.VOLATILE
     for sub in registry(node.context).add_publisher(pub, node.resolve_topic_name(topic)):
         dds, sub.dds = sub.dds, None
         sub.node.destroy_subscription(dds)

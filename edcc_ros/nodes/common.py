@@ -122,7 +122,12 @@ def names_joint(names: Sequence[str], joint: str) -> bool:
 
 
 def finite_list(values: Sequence[float]) -> bool:
-    return all(math.isfinite(v) for v in values)
+    # A loop, not all() over a generator: this runs several times per sample.
+    isfinite = math.isfinite
+    for v in values:
+        if not isfinite(v):
+            return False
+    return True
 
 
 class ParameterHelper:

@@ -40,6 +40,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, ListParameters
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from edcc_ros.bagwrite import FastWriter
 from edcc_ros.nodes.common import GraphNode, run
 
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness
@@ -134,6 +135,8 @@ class Recorder(GraphNode):
         self._split = p['max_bag_size'] > 0 or p['max_bag_duration'] > 0.0
         self._index = 0
         self._writer: Writer | None = None
+        #: the writer's messages with fewer Python calls (edcc_ros/bagwrite.py)
+        self._fast: FastWriter | None = None
         self._opened = 0.0
         self.closed = False
         self.finished = False
@@ -255,6 +258,7 @@ class Recorder(GraphNode):
                         storage_plugin=STORAGES[self._params['storage']])
         writer.open()
         self._writer = writer
+        self._fast = FastWriter(writer)
         self._opened = time.monotonic()
         for topic in self._topics.values():
             topic.conn = None
@@ -317,16 +321,17 @@ class Recorder(GraphNode):
         if self.closed:
             return
         self.closed = True
-        if self._writer is not None:
+        if self._fast is not None:
             # What had reached this process when the run ended belongs in the bag too (a
             # KEEP_ALL reader may hold more than queue_depth).
-            self._drain(self._writer, 1 << 30)
+            self._drain(self._fast, 1 << 30)
         self._raw.clear()
         for sub in list(self.subscriptions):
             self.destroy_subscription(sub)
         if self._writer is not None:
             self._writer.close()
             self._writer = None
+            self._fast = None
 
     @property
     def counts(self) -> dict[str, int]:
@@ -341,32 +346,37 @@ class Recorder(GraphNode):
 
         # The hot path: no logging, no allocation beyond what rclpy and rosbags need.
         def on_message(raw: bytes, info: dict[str, Any]) -> None:
-            writer = self._writer
-            if writer is not None and topic.conn is not None:
-                writer.write(topic.conn, info['received_timestamp'], raw)
+            fast = self._fast
+            if fast is not None and topic.conn is not None:
+                fast.write(topic.conn, info['received_timestamp'], raw)
                 topic.count += 1
                 if self._params['drain']:
-                    self._drain(writer)
+                    self._drain(fast)
         return on_message
 
-    def _drain(self, writer: Writer, limit: int = DRAIN_LIMIT) -> None:
+    def _drain(self, fast: FastWriter, limit: int = DRAIN_LIMIT) -> None:
         """Take what else has arrived on every raw subscription, up to ``limit`` each.
 
         The executor's cost is per wake-up (it rebuilds its wait set in Python), not per
         message; the graph publishes its four topics within microseconds, so one wake-up can
         write them all. A subscription drained here is simply found empty by the executor.
         """
+        write = fast.write
         for topic, sub in self._raw:
             conn = topic.conn
             if conn is None:
                 continue
-            with sub.handle:
-                for _ in range(limit):
-                    got = sub.handle.take_message(sub.msg_type, True)
+            handle = sub.handle
+            take, msg_type = handle.take_message, sub.msg_type
+            n = 0
+            with handle:
+                while n < limit:
+                    got = take(msg_type, True)
                     if got is None:
                         break
-                    writer.write(conn, got[1]['received_timestamp'], got[0])
-                    topic.count += 1
+                    write(conn, got[1]['received_timestamp'], got[0])
+                    n += 1
+            topic.count += n
 
     def _on_parameter_event(self, raw: bytes, info: dict[str, Any]) -> None:
         # Rare (a change, a new node): worth deserializing to keep the parameters known.
