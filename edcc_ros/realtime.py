@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 
@@ -35,3 +36,13 @@ def apply_realtime_priority() -> int:
                   file=sys.stderr)
             return 0
     return prio
+
+
+def freeze_startup_objects() -> None:
+    """Once a real-time loop starts: take everything start-up made (modules, nodes, buffers)
+    out of the garbage collector's view (``gc.freeze``). A full collection otherwise scans
+    them all: about 9 ms in a loop process, a sample's deadline missed several times over,
+    while afterwards it scans only what the loop itself keeps. No swap here, so ``mlockall``
+    would keep nothing more in memory than is already (docs/inprocess.md)."""
+    gc.collect()
+    gc.freeze()

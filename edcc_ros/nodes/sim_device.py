@@ -44,6 +44,7 @@ from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARI
 from edcc_ros.nodes.common import (DIAGNOSTICS_QOS, finite_list, GraphNode, MODES,
                                    names_joint, ParameterHelper, run, sample_qos, set_stamp,
                                    stamp_ns)
+from edcc_ros.realtime import freeze_startup_objects
 
 #: Plant parameters of sim_device and the scenario field each defaults from.
 _LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')
@@ -109,6 +110,7 @@ class SimDevice(GraphNode):
             self.create_timer(min(0.05, self._resend_timeout / 2), self._resend)
             self._publish_sample()
         else:
+            freeze_startup_objects()
             self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
             self._thread.start()
 
@@ -341,7 +343,7 @@ class SimDevice(GraphNode):
                 t[f'latency_{name}_us'] = round(float(np.percentile(lat, q)), 1)
         if final and self._wake_n:
             woke = self._wake[:self._wake_n] * 1e-3
-            for name, q in (('p50', 50.0), ('p99', 99.0), ('max', 100.0)):
+            for name, q in (('p50', 50.0), ('p99', 99.0), ('p999', 99.9), ('max', 100.0)):
                 t[f'wake_late_{name}_us'] = round(float(np.percentile(woke, q)), 1)
         return t
 

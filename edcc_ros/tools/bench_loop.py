@@ -227,7 +227,7 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
         'recorded_ratio': recorded,
         # How late the device loop itself woke for its ticks (scheduling jitter).
         'wake_late_us': {q: float(t.get(f'wake_late_{q}_us', 'nan'))
-                         for q in ('p50', 'p99', 'max')},
+                         for q in ('p50', 'p99', 'p999', 'max')},
     }
 
 
