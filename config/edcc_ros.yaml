@@ -26,7 +26,7 @@ sim_device:
     divergence_limit: 1.0       # [m or rad]
     wait_for_subscribers: 0
     resend_timeout: 0.2         # [s]
-    spin_margin_us: 0.0         # [us] real time: poll the clock this long before a deadline
+    spin_margin_us: 100.0       # [us] real time: poll the clock this long before a deadline
     latency_samples: 300000     # real time: command arrival latencies kept (preallocated)
     latency_file: ''            # real time: .npy of the arrival latencies [ns] at the end
     timing_file: ''             # JSON of the final timing counters and latency quantiles
