@@ -98,6 +98,61 @@ def test_names_are_matched_resolved_and_raw_subscriptions_stay_on_dds(context):
     assert transport.count_subscribers(pub_node, '/elsewhere/cmd') >= 1
 
 
+def _wait_matched(pub, n, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while pub.get_subscription_count() < n:
+        assert time.monotonic() < deadline, 'DDS reader not matched'
+        time.sleep(0.01)
+
+
+def test_dds_copies_leave_after_the_command_and_only_for_a_reader(context, monkeypatch):
+    """A topic with no in-process subscriber (passivation/state) published within a
+    delivery goes to DDS after the command, not in the middle of the chain; a volatile
+    publisher with no DDS reader makes no copy; a transient-local one always does."""
+    log = []
+    write = transport.InProcessPublisher._write
+
+    def logged(self, msg):
+        log.append(('dds', self.topic_name, bytes(msg) if isinstance(msg, bytes) else msg))
+        write(self, msg)
+    monkeypatch.setattr(transport.InProcessPublisher, '_write', logged)
+    dev, pas = GraphNode('dev', context=context), GraphNode('pas', context=context)
+    cmd = pas.create_publisher(JointState, 'cmd', LOCKSTEP_QOS)
+    state = pas.create_publisher(JointState, 'state', LOCKSTEP_QOS)
+
+    def on_sample(m):
+        state.publish(m)          # no in-process subscriber: DDS only
+        cmd.publish(m)
+    pas.create_subscription(JointState, 'sample', on_sample, LOCKSTEP_QOS)
+    dev.create_subscription(JointState, 'cmd',
+                            lambda m: log.append(('command', m.header.stamp.nanosec)),
+                            LOCKSTEP_QOS)
+    sample = dev.create_publisher(JointState, 'sample', LOCKSTEP_QOS)
+    sample.publish(_msg(1))
+    assert log == [('command', 1)]          # no DDS reader anywhere: no copy at all
+    # A plain rclpy node is a DDS reader of every topic (another process would be the same).
+    reader = rclpy.create_node('reader', context=context)
+    for topic in ('sample', 'cmd', 'state'):
+        reader.create_subscription(JointState, topic, lambda m: None, LOCKSTEP_QOS)
+    for pub, local in ((sample, 1), (cmd, 1), (state, 0)):
+        _wait_matched(pub, local + 1)
+    log.clear()
+    sample.publish(_msg(2))
+    assert log[0] == ('command', 2)         # the command first, then every copy
+    assert [(e[0], e[1]) for e in log[1:]] == [('dds', '/sample'), ('dds', '/state'),
+                                               ('dds', '/cmd')]
+    assert all(deserialize_message(e[2], JointState).header.stamp.nanosec == 2
+               for e in log[1:])
+    # Transient local: a reader matched later gets it, so the copy is made with none now.
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    latched = dev.create_publisher(JointState, 'latched', QoSProfile(
+        depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    log.clear()
+    latched.publish(_msg(3))
+    assert [e[:2] for e in log] == [('dds', '/latched')]
+    reader.destroy_node()
+
+
 @pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
 def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_everything(
         tmp_path, method):
