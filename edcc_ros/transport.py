@@ -10,8 +10,10 @@ intra_process_manager.hpp), reduced to what a Python graph needs (docs/inprocess
   publishing thread: no serialization, no DDS, no executor wake-up. The message is also
   published on DDS for subscribers in other processes, but only once every in-process
   delivery the publish caused has returned (so after a command has reached the device): the
-  message is serialized at ``publish`` (a snapshot, so the publisher may reuse its object)
-  and the bytes are written when the outermost ``publish`` of this thread is done.
+  message is serialized at ``publish`` (a snapshot, so the publisher may reuse its object;
+  a JointState by :mod:`edcc_ros.cdr` in one ``struct.pack``) and the bytes are written
+  when the outermost ``publish`` of this thread is done. A volatile publisher with no
+  matched DDS reader makes no copy.
 - A subscription of a topic that has an in-process publisher has no DDS reader, so it never
   gets a message twice. One created before that publisher loses its DDS reader when the
   publisher appears. Raw (serialized) subscriptions always stay on DDS.
