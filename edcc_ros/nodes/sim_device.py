@@ -160,7 +160,7 @@ class SimDevice(GraphNode):
         d('latency_file', '', 'real time: write the arrival latencies [ns] here (.npy) at '
           'the end; empty for none', read_only=True)
         d('spin_margin_us', 100.0, 'real time: sleep until this long before each deadline '
-          '(at most a quarter of the period), then poll the clock [us]: a timer wakes the '
+          '(at most a tenth of the period), then poll the clock [us]: a timer wakes the '
           'loop about 50 us late on these VMs; 0 sleeps to the deadline', read_only=True,
           low=0.0, high=1e5)
         d('timing_file', '', 'write the final timing counters and latency quantiles here '
@@ -288,8 +288,9 @@ class SimDevice(GraphNode):
     def _realtime_loop(self) -> None:
         period_ns = int(round(self.dt * 1e9))
         # Sleep to shortly before the deadline, then poll: the timer's own lateness (tens of
-        # us here) is spent spinning instead of late; capped so that a fast loop still sleeps.
-        margin_ns = min(int(self._params.values['spin_margin_us'] * 1000), period_ns // 4)
+        # us here) is spent spinning instead of late. Capped at a tenth of the period: at
+        # 4 kHz a longer poll takes, under SCHED_FIFO, the CPU the recorder needs.
+        margin_ns = min(int(self._params.values['spin_margin_us'] * 1000), period_ns // 10)
         wake = self._wake
         n_wake = 0
         next_tick = time.monotonic_ns()
