@@ -11,6 +11,7 @@ A process whose executor runs the loop's callbacks puts all its threads under it
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 
@@ -62,3 +63,13 @@ def apply_process_priority() -> int:
         except OSError:
             pass                    # a thread that ended meanwhile
     return prio
+
+
+def freeze_startup_objects() -> None:
+    """Once a real-time loop starts: take everything start-up made (modules, nodes, buffers)
+    out of the garbage collector's view (``gc.freeze``). A full collection otherwise scans
+    them all: about 9 ms in a loop process, a sample's deadline missed several times over,
+    while afterwards it scans only what the loop itself keeps. No swap here, so ``mlockall``
+    would keep nothing more in memory than is already (docs/inprocess.md)."""
+    gc.collect()
+    gc.freeze()

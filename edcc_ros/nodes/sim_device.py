@@ -44,6 +44,7 @@ from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARI
 from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
                                    finite_list, GraphNode, MODES, names_joint, ParameterHelper,
                                    run, sample_qos, set_stamp, stamp_ns)
+from edcc_ros.realtime import freeze_startup_objects
 
 #: Plant parameters of sim_device and the scenario field each defaults from.
 _LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')
@@ -110,6 +111,7 @@ class SimDevice(GraphNode):
             self.create_timer(min(0.05, self._resend_timeout / 2), self._resend)
             self._publish_sample()
         else:
+            freeze_startup_objects()
             self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
             self._thread.start()
 
@@ -158,8 +160,10 @@ class SimDevice(GraphNode):
           'ones); the buffer is allocated at start', read_only=True, low=0, high=100_000_000)
         d('latency_file', '', 'real time: write the arrival latencies [ns] here (.npy) at '
           'the end; empty for none', read_only=True)
-        d('spin_margin_us', 0.0, 'real time: sleep until this long before each deadline, then '
-          'poll the clock [us]; 0 sleeps to the deadline', read_only=True, low=0.0, high=1e5)
+        d('spin_margin_us', 100.0, 'real time: sleep until this long before each deadline '
+          '(at most a tenth of the period), then poll the clock [us]: a timer wakes the '
+          'loop about 50 us late on these VMs; 0 sleeps to the deadline', read_only=True,
+          low=0.0, high=1e5)
         d('timing_file', '', 'write the final timing counters and latency quantiles here '
           '(JSON) at the end; empty for none', read_only=True)
         d('resend_timeout', 0.2, 'lockstep: re-publish a sample unanswered this long [s]',
@@ -293,7 +297,10 @@ class SimDevice(GraphNode):
         except ValueError:
             pass                      # a bad EDCC_ROS_RT_PRIORITY: run() reports it
         period_ns = int(round(self.dt * 1e9))
-        margin_ns = int(self._params.values['spin_margin_us'] * 1000)
+        # Sleep to shortly before the deadline, then poll: the timer's own lateness (tens of
+        # us here) is spent spinning instead of late. Capped at a tenth of the period: at
+        # 4 kHz a longer poll takes, under SCHED_FIFO, the CPU the recorder needs.
+        margin_ns = min(int(self._params.values['spin_margin_us'] * 1000), period_ns // 10)
         wake = self._wake
         n_wake = 0
         next_tick = time.monotonic_ns()
@@ -351,7 +358,7 @@ class SimDevice(GraphNode):
                 t[f'latency_{name}_us'] = round(float(np.percentile(lat, q)), 1)
         if final and self._wake_n:
             woke = self._wake[:self._wake_n] * 1e-3
-            for name, q in (('p50', 50.0), ('p99', 99.0), ('max', 100.0)):
+            for name, q in (('p50', 50.0), ('p99', 99.0), ('p999', 99.9), ('max', 100.0)):
                 t[f'wake_late_{name}_us'] = round(float(np.percentile(woke, q)), 1)
         return t
 
