@@ -22,7 +22,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import pytest
 from sensor_msgs.msg import JointState
@@ -77,7 +77,7 @@ class Cli:
         return subprocess.run([str(self.ros2), *args], capture_output=True, text=True,
                               env=self.env, cwd=self.workspace, timeout=timeout)
 
-    def param(self, *args: str, attempts: int = 3,
+    def param(self, *args: str, attempts: int = 5,
               timeout: float = 15.0) -> subprocess.CompletedProcess[str]:
         """``ros2 param ...``, repeated if it hangs, as a user would repeat it.
 
@@ -233,11 +233,19 @@ def test_ros2_run_starts_each_node_and_ctrl_c_ends_it_cleanly(cli, procs, client
         assert code == 0 and 'Traceback' not in out, f'{name}: exit {code}\n{out}'
 
 
-def param_set(cli: Cli, value: str) -> subprocess.CompletedProcess[str]:
-    return cli.param('set', '--no-daemon', '--timeout', '10', '/passivation', 'method', value)
+def param_set(cli: Cli, value: str, procs: Any = None) -> subprocess.CompletedProcess[str]:
+    try:
+        return cli.param('set', '--no-daemon', '--timeout', '10', '/passivation', 'method',
+                         value)
+    except AssertionError as exc:
+        if procs is None:
+            raise
+        # The graph's side of a hang: "failed to send response (timeout)" there is the lost
+        # reply of rmw_fastrtps#704; nothing there, a server that never took the request.
+        raise AssertionError(f'{exc}\n--- the launch log ---\n{procs.log("launch")[-4000:]}')
 
 
-# Room for Cli.param's repeats (three of 15 s per call at worst).
+# Room for Cli.param's repeats (five of 15 s per call at worst).
 @pytest.mark.timeout(300)
 def test_ros2_launch_sim_graph_switch_refuse_rate_and_ctrl_c(cli, procs, client, tmp_path):
     """The simulated graph in real time, at rest before wall_800's wall: on two loaded cores
@@ -258,7 +266,7 @@ def test_ros2_launch_sim_graph_switch_refuse_rate_and_ctrl_c(cli, procs, client,
     until(lambda: len(methods) > 200, 60, 'passivation/state of the launched graph', client)
     assert methods[-1] == METHODS.index('edcc')
 
-    res = param_set(cli, 'tdpa')
+    res = param_set(cli, 'tdpa', procs)
     assert res.returncode == 0 and 'Set parameter successful' in res.stdout, res
     # What arrived while `ros2 param set` ran is still queued: wait for the switch itself.
     tdpa = METHODS.index('tdpa')
@@ -269,7 +277,7 @@ def test_ros2_launch_sim_graph_switch_refuse_rate_and_ctrl_c(cli, procs, client,
           client)
     assert set(methods[switched:]) == {tdpa}
 
-    res = param_set(cli, 'pid')
+    res = param_set(cli, 'pid', procs)
     assert ("Setting parameter failed: unknown method 'pid'; expected one of none, tdpa, edcc"
             in res.stderr), res
     n = len(methods)
@@ -314,7 +322,7 @@ def param_dump(cli: Cli, node: str) -> dict:
     return flat(yaml.safe_load(res.stdout)[f'/{node}']['ros__parameters'])
 
 
-# Room for Cli.param's repeats (three of 15 s per call at worst).
+# Room for Cli.param's repeats (five of 15 s per call at worst).
 @pytest.mark.timeout(300)
 def test_ros2_launch_device_driver_runs_the_loop_in_one_process_on_the_emulator(
         cli, procs, client, tmp_path):
