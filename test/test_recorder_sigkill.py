@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 import signal
+import subprocess
 
 import pytest
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -24,6 +25,13 @@ FLUSH_PERIOD = 0.2   # [s]
 RATE = 1000          # [Hz]
 #: Delivery to the recorder may trail delivery to this test by this much [s].
 LAG = 0.1
+
+
+def kill_recorder(rec: subprocess.Popen[str], graph: subprocess.Popen[str]) -> None:
+    """SIGKILL the recorder, no chance to close its bag; the graph then reports and ends."""
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(timeout=10.0)
+    graph_report(graph, 20.0)
 
 
 @pytest.mark.timeout(90)
@@ -48,9 +56,7 @@ def test_sigkill_loses_at_most_one_flush_period(tmp_path: Path, storage: str) ->
                    and f'{NS}/synthetic_graph' in probe.values.get('parameters of', ''),
                    60.0, '1500 samples, recorded, with the parameter snapshot')
         received = len(seen)
-        rec.send_signal(signal.SIGKILL)
-        rec.wait(timeout=10.0)
-        graph_report(graph, 20.0)
+        kill_recorder(rec, graph)
     finally:
         reap()
         probe.close()
@@ -86,9 +92,7 @@ def test_what_was_written_a_flush_period_before_the_kill_is_all_recovered(
         probe.wait(lambda: reports[-2:] == [steps, steps]
                    and f'{NS}/synthetic_graph' in probe.values.get('parameters of', ''),
                    60.0, 'every sample written, reported twice')
-        rec.send_signal(signal.SIGKILL)
-        rec.wait(timeout=10.0)
-        graph_report(graph, 20.0)
+        kill_recorder(rec, graph)
     finally:
         reap()
         probe.close()
