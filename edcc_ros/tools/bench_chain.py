@@ -64,8 +64,10 @@ def bench(samples: int, readers: bool) -> dict[str, Any]:
     from edcc_ros.nodes.virtual_environment import VirtualEnvironment
     from edcc_ros.tools.run_experiment import use_fastdds_profile
 
+    from rclpy.signals import SignalHandlerOptions
     use_fastdds_profile()
-    rclpy.init(args=[])
+    # Ctrl-C as KeyboardInterrupt (main), not as a context shut down under a running publish.
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     rt = [Parameter('mode', value='realtime')]
     dev = SimDevice(parameter_overrides=rt + [
         Parameter('scenario', value='prolonged'), Parameter('duration', value=0.0),
@@ -121,8 +123,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--readers', action='store_true',
                     help='a reliable KEEP_ALL reader of the four topics in another process')
     args = ap.parse_args(argv)
+    if args.samples < 1:
+        ap.error(f'--samples must be at least 1, got {args.samples}')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    print(json.dumps(bench(args.samples, args.readers), indent=2))
+    try:
+        result = bench(args.samples, args.readers)
+    except KeyboardInterrupt:
+        print('bench_chain: interrupted; nothing measured', file=sys.stderr)
+        return 130
+    print(json.dumps(result, indent=2))
     return 0
 
 
