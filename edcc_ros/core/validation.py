@@ -5,11 +5,21 @@ from __future__ import annotations
 import math
 
 
+class ParameterError(ValueError):
+    """A value a user chose (a parameter, an argument, a file) is not acceptable.
+
+    The message is one line that names the value and says what is expected. Entry points catch
+    this type alone and print the message; any other exception is a defect and keeps its
+    traceback. A ``ValueError`` subclass, as launch's ``InvalidConditionExpressionError`` is,
+    so callers that catch ``ValueError`` keep working.
+    """
+
+
 def finite(name: str, value: float) -> float:
-    """Return ``value`` as float, or raise ValueError if it is NaN or infinite."""
+    """Return ``value`` as float, or raise ParameterError if it is NaN or infinite."""
     v = float(value)
     if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {value!r}')
+        raise ParameterError(f'{name} must be finite, got {value!r}')
     return v
 
 
@@ -17,7 +27,7 @@ def positive(name: str, value: float) -> float:
     """Return ``value`` if it is finite and > 0."""
     v = finite(name, value)
     if v <= 0.0:
-        raise ValueError(f'{name} must be > 0, got {value!r}')
+        raise ParameterError(f'{name} must be > 0, got {value!r}')
     return v
 
 
@@ -25,7 +35,7 @@ def non_negative(name: str, value: float) -> float:
     """Return ``value`` if it is finite and >= 0."""
     v = finite(name, value)
     if v < 0.0:
-        raise ValueError(f'{name} must be >= 0, got {value!r}')
+        raise ParameterError(f'{name} must be >= 0, got {value!r}')
     return v
 
 
@@ -33,12 +43,12 @@ def positive_or_inf(name: str, value: float) -> float:
     """Return ``value`` if it is > 0; +inf is allowed and means 'no limit'."""
     v = float(value)
     if math.isnan(v) or v <= 0.0:
-        raise ValueError(f'{name} must be > 0 (inf for no limit), got {value!r}')
+        raise ParameterError(f'{name} must be > 0 (inf for no limit), got {value!r}')
     return v
 
 
 def choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
     """Return ``value`` if it is one of ``allowed``."""
     if value not in allowed:
-        raise ValueError(f'unknown {name} {value!r}; expected one of {", ".join(allowed)}')
+        raise ParameterError(f'unknown {name} {value!r}; expected one of {", ".join(allowed)}')
     return value
