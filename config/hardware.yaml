@@ -7,8 +7,9 @@
 # The driver makes the delay between a sample and the force answering it exactly
 # command_delay samples (timed commands); the passivation must predict across the same delay,
 # know that a sample it had no time to answer gets zero force, and predict with the forces
-# the actuator can apply (docs/device-driver.md, "Timed commands"). edcc_ros.graph.use_hardware
-# sets the same values for run_experiment --device emulator|serial.
+# the actuator can apply (docs/device-driver.md, "Timed commands").
+# edcc_ros.runtime.graph.use_hardware sets the same values for run_experiment --device
+# emulator|serial.
 passivation:
   ros__parameters:
     mode: realtime

@@ -3,7 +3,7 @@
 ``device:=sim`` (default) starts the simulated graph of config/graph.yaml; ``device:=driver
 port:=/dev/ttyACM0`` the loop of a real device in one process, with config/hardware.yaml.
 ``ros2 launch edcc_ros edcc.launch.py --show-args`` describes every argument; what they start
-is decided in edcc_ros.launching (the same graph and parameters as scripts/run_experiment).
+is decided in edcc_ros.runtime.launching (the same graph and parameters as scripts/run_experiment).
 """
 
 from launch import LaunchDescription
@@ -11,7 +11,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from edcc_ros.launching import launch_arguments, launch_plan
+from edcc_ros.runtime.launching import launch_arguments, launch_plan
 
 
 def _nodes(context, *args, **kwargs):

@@ -1,4 +1,5 @@
-"""The recorder's fast bag writes (edcc_ros/bagwrite.py) leave exactly the bag rosbags writes."""
+"""The recorder's fast bag writes (edcc_ros/runtime/bagwrite.py) leave exactly the bag
+rosbags writes."""
 
 import random
 
@@ -6,7 +7,7 @@ import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 
-from edcc_ros.bagwrite import FastWriter
+from edcc_ros.runtime.bagwrite import FastWriter
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

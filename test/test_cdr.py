@@ -1,4 +1,4 @@
-"""The hand-built CDR of JointState (edcc_ros/cdr.py) is rclpy's, byte for byte.
+"""The hand-built CDR of JointState (edcc_ros/runtime/cdr.py) is rclpy's, byte for byte.
 
 Except where rclpy's bytes are not data: Fast CDR leaves alignment padding as it was in its
 buffer (the encoder writes zeros), and for a message with an empty array rclpy's buffer is as
@@ -14,7 +14,7 @@ import random
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from edcc_ros.cdr import JointStateEncoder
+from edcc_ros.runtime.cdr import JointStateEncoder
 
 
 def _same(msg, raw):

@@ -17,7 +17,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.graph import HARDWARE_COMMAND_DELAY
+from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
 from edcc_ros.tools.device_emulator import CommandRecord, DeviceEmulator
 from graph_helpers import ROOT, RosClient
@@ -270,7 +270,7 @@ def test_only_the_loop_thread_is_real_time_and_parameter_calls_answer(
     the parameter services, and the DDS threads are not, so a parameter call is answered
     while the loop runs (under SCHED_FIFO for the whole process one could starve on 2
     cores: docs/ros2cli.md)."""
-    from edcc_ros.graph import scenario_parameters, use_hardware, write_params_file
+    from edcc_ros.runtime.graph import scenario_parameters, use_hardware, write_params_file
     sc = get_scenario('pendulum')
     params = scenario_parameters(sc, 'edcc', mode='realtime')
     use_hardware(params, sc, emulator.port, auto_enable=True)
@@ -331,8 +331,8 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     reached -0.5 to -34 mJ here, and with timed commands but the paper's prediction, -100 mJ.
     """
     from edcc_ros.core.records import build_record
-    from edcc_ros.graph import (HARDWARE_COMMAND_DELAY, scenario_parameters, use_hardware,
-                                write_params_file)
+    from edcc_ros.runtime.graph import (HARDWARE_COMMAND_DELAY, scenario_parameters,
+                                        use_hardware, write_params_file)
     from edcc_ros.nodes.common import OBSERVER_QOS, stamp_ns
     diag = Diagnostics(ros)
     sc = get_scenario('pendulum')

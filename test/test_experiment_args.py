@@ -7,7 +7,7 @@ import pytest
 
 from edcc_ros.tools.experiment_args import ArgumentError, parse, parse_value
 from edcc_ros.tools.run_experiment import build_parameters, process_groups
-from edcc_ros.graph import load_graph
+from edcc_ros.runtime.graph import load_graph
 from graph_helpers import ROOT
 
 

@@ -3,7 +3,7 @@
 rclpy ignores a key of a parameters file that its node never declares, so a misspelt or stale
 key in config/*.yaml fails silently; and the device recipe of the README
 (``--params-file config/edcc_ros.yaml --params-file config/hardware.yaml``) must give what
-``edcc_ros.graph.use_hardware`` gives ``run_experiment --device``.
+``edcc_ros.runtime.graph.use_hardware`` gives ``run_experiment --device``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from rclpy.parameter import Parameter
 import yaml
 
 from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.graph import default_parameters, load_graph, scenario_parameters, use_hardware
+from edcc_ros.runtime.graph import (default_parameters, load_graph, scenario_parameters,
+                                    use_hardware)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'

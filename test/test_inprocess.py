@@ -1,4 +1,4 @@
-"""The in-process transport (edcc_ros/transport.py, docs/inprocess.md).
+"""The in-process transport (edcc_ros/runtime/transport.py, docs/inprocess.md).
 
 Unit tests of its semantics with nodes in this process, then the graph on it: lockstep equal
 to the offline core, and a recorder in another process that gets every message, in order.
@@ -16,7 +16,7 @@ from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 
 from edcc_ros.nodes.common import GraphNode, LOCKSTEP_QOS, REALTIME_QOS, stamp_ns
-from edcc_ros import transport
+from edcc_ros.runtime import transport
 from graph_helpers import run_experiment
 from test_graph_lockstep import assert_matches_core
 

@@ -2,7 +2,7 @@
 
 The launch file is checked here with minimal stand-ins for the four names it imports from
 `launch` and `launch_ros` (so without a ROS install), and what it decides in
-edcc_ros.launching directly; test/test_ros2cli.py runs it with the real `ros2 launch`.
+edcc_ros.runtime.launching directly; test/test_ros2cli.py runs it with the real `ros2 launch`.
 """
 
 import importlib.util
@@ -14,8 +14,8 @@ import pytest
 import yaml
 
 from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.graph import load_graph, scenario_parameters
-from edcc_ros.launching import launch_arguments, launch_plan
+from edcc_ros.runtime.graph import load_graph, scenario_parameters
+from edcc_ros.runtime.launching import launch_arguments, launch_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 

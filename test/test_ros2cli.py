@@ -31,7 +31,8 @@ import yaml
 from edcc_ros.core.passivation import METHODS
 from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.graph import default_parameters, load_graph, scenario_parameters, write_params_file
+from edcc_ros.runtime.graph import (default_parameters, load_graph, scenario_parameters,
+                                    write_params_file)
 from edcc_ros.nodes.common import OBSERVER_QOS
 from graph_helpers import colcon_build, install_site, ROOT, RosClient
 
@@ -201,7 +202,7 @@ def test_ros2_pkg_executables_lists_every_executable(cli):
 
 
 def test_ros2_launch_show_args_describes_every_argument_and_a_bad_one_stops_it(cli):
-    from edcc_ros.launching import launch_arguments
+    from edcc_ros.runtime.launching import launch_arguments
     res = cli.run('launch', 'edcc_ros', 'edcc.launch.py', '--show-args')
     assert res.returncode == 0, res
     assert 'no description given' not in res.stdout, res.stdout

@@ -24,10 +24,10 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 
 # Re-exported: the nodes' run() and the tools use them from here.
-from edcc_ros.realtime import (apply_process_priority, apply_realtime_priority,  # noqa: F401
-                                realtime_priority)
-from edcc_ros import transport
-from edcc_ros.stopflag import StopFlag
+from edcc_ros.runtime.realtime import (  # noqa: F401
+    apply_process_priority, apply_realtime_priority, realtime_priority)
+from edcc_ros.runtime import transport
+from edcc_ros.runtime.stopflag import StopFlag
 
 MODES = ('lockstep', 'realtime')
 
@@ -220,8 +220,8 @@ class GraphNode(Node):
     """Base of the edcc_ros nodes: ``finished`` ends the run, ``on_shutdown`` makes it safe.
 
     Its publishers and subscriptions go through the in-process transport
-    (:mod:`edcc_ros.transport`, docs/inprocess.md): a message to a node of the same process is
-    a direct call, and the node cannot tell.
+    (:mod:`edcc_ros.runtime.transport`, docs/inprocess.md): a message to a node of the same
+    process is a direct call, and the node cannot tell.
     """
 
     finished = False
@@ -329,7 +329,7 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     stop = StopFlag()
 
     def _handler(signum: int, frame: object) -> None:
-        # Plain attribute writes only (edcc_ros/stopflag.py): a nested signal must not wait
+        # Plain attribute writes only (edcc_ros/runtime/stopflag.py): a nested signal must not wait
         # on a lock its outer call holds.
         stop.set()
         transport.interrupt()

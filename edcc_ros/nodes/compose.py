@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from edcc_ros.graph import load_graph
+from edcc_ros.runtime.graph import load_graph
 from edcc_ros.nodes.common import run
 
 

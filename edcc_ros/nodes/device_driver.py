@@ -26,12 +26,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
-from edcc_ros import transport
+from edcc_ros.runtime import transport
 from edcc_ros.core.device.conversion import DECODINGS, JointConversion
 from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
 from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.drivers import backend_class, make_backend, parse_options
-from edcc_ros.graph import HARDWARE_COMMAND_DELAY
+from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
                                    GraphNode, names_joint, ParameterHelper, REALTIME_QOS, run,
                                    set_stamp, stamp_ns)

@@ -40,7 +40,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, ListParameters
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from edcc_ros.bagwrite import FastWriter
+from edcc_ros.runtime.bagwrite import FastWriter
 from edcc_ros.nodes.common import GraphNode, run
 
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness
@@ -145,7 +145,7 @@ class Recorder(GraphNode):
         self._split = p['max_bag_size'] > 0 or p['max_bag_duration'] > 0.0
         self._index = 0
         self._writer: Writer | None = None
-        #: the writer's messages with fewer Python calls (edcc_ros/bagwrite.py)
+        #: the writer's messages with fewer Python calls (edcc_ros/runtime/bagwrite.py)
         self._fast: FastWriter | None = None
         self._opened = 0.0
         self.closed = False

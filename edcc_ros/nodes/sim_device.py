@@ -44,7 +44,7 @@ from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARI
 from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
                                    finite_list, GraphNode, MODES, names_joint, ParameterHelper,
                                    run, sample_qos, set_stamp, stamp_ns)
-from edcc_ros.realtime import freeze_startup_objects
+from edcc_ros.runtime.realtime import freeze_startup_objects
 
 #: Plant parameters of sim_device and the scenario field each defaults from.
 _LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')

@@ -45,8 +45,8 @@ from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, decode_c
                                            STATUS_RX_ERROR, STATUS_WATCHDOG)
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.realtime import apply_realtime_priority
-from edcc_ros.stopflag import StopFlag
+from edcc_ros.runtime.realtime import apply_realtime_priority
+from edcc_ros.runtime.stopflag import StopFlag
 
 
 @dataclass(frozen=True)
@@ -363,7 +363,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     emu = DeviceEmulator(sc.make_plant(), conv, args.link or None, args.watchdog_ms,
                          hold=args.hold)
     # Plain attributes only in the handlers (no lock, no print): a second signal may
-    # arrive inside the first handler (see edcc_ros.stopflag).
+    # arrive inside the first handler (see edcc_ros.runtime.stopflag).
     stop = StopFlag()
     signal.signal(signal.SIGINT, stop.set)
     signal.signal(signal.SIGTERM, stop.set)

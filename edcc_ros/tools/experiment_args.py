@@ -21,7 +21,7 @@ from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.environments import REGISTRY
 from edcc_ros.core.passivation import METHODS, PREDICTIONS, UNANSWERED, VARIANTS
 from edcc_ros.core.scenarios import PLANTS, SCENARIOS, SETPOINTS
-from edcc_ros.graph import default_parameters, HARDWARE_COMMAND_DELAY, load_graph
+from edcc_ros.runtime.graph import default_parameters, HARDWARE_COMMAND_DELAY, load_graph
 
 MODES = ('lockstep', 'realtime')
 DEVICES = ('sim', 'emulator', 'serial')

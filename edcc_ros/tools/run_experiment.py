@@ -32,9 +32,9 @@ from typing import Any, Callable, Sequence
 
 from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
-                            scenario_parameters, use_hardware, use_timed_commands,
-                            write_params_file)
+from edcc_ros.runtime.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
+                                    scenario_parameters, use_hardware, use_timed_commands,
+                                    write_params_file)
 from edcc_ros.tools.experiment_args import (ArgumentError, check_groups, HARDWARE_GROUP,
                                             parse)
 
@@ -128,7 +128,7 @@ def use_fastdds_profile() -> str:
     """Select config/fastdds_shm.xml for this process and its children, unless the user
     chose a Fast DDS profile already (``FASTRTPS_DEFAULT_PROFILES_FILE``); returns the one
     in force. Must run before ``rclpy.init``."""
-    from edcc_ros.graph import config_dir
+    from edcc_ros.runtime.graph import config_dir
     profile = config_dir() / 'fastdds_shm.xml'
     if profile.is_file():
         os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
@@ -246,7 +246,7 @@ def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
     The recorder subscribes to a topic only once it sees a publisher, so it joins
     joint_states after the device is up; the device's own ``wait_for_subscribers`` covers it.
     """
-    from edcc_ros.transport import count_subscribers
+    from edcc_ros.runtime.transport import count_subscribers
     while time.monotonic() < deadline:
         stop.check()
         crashed = [n for n, p in procs.items() if p.poll() is not None]
@@ -301,7 +301,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
 def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], str]:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    from edcc_ros import transport
+    from edcc_ros.runtime import transport
     from edcc_ros.nodes.common import apply_realtime_priority, make_executor
     # Loaded now, not when the run ends: reading the bag and printing the table need them, and
     # their import (rosbags' type stores) takes a large part of the 2 s an interrupted run has
@@ -550,7 +550,7 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
     Called at the end of a run, and by an interrupted one (``interrupted``) with what it has.
     """
     from edcc_ros.nodes.common import executor_kind
-    from edcc_ros.transport import enabled as inprocess_enabled
+    from edcc_ros.runtime.transport import enabled as inprocess_enabled
     record, source = complete_record(out, args, collector)
     scenario = get_scenario(args.scenario)
     metrics = record.metrics(scenario.surface, scenario.divergence_limit)

@@ -5,7 +5,7 @@ Usage: ``stall_study --out DIR [--seeds 30] [--scenario pendulum] [--delay 2]``
 Runs :func:`edcc_ros.core.stalls.simulate_stalls` for EDCC and TDPA under several stall
 patterns, for three passivation set-ups: timed commands only (``command_delay`` and
 ``unanswered: zero``), plus the actuator limit (``max_effort``), plus the acceleration
-prediction (what ``edcc_ros.graph.use_hardware`` configures). Writes ``DIR/stalls.json``
+prediction (what ``edcc_ros.runtime.graph.use_hardware`` configures). Writes ``DIR/stalls.json``
 and ``DIR/stalls.png`` (worst exit per case) and prints a table: per case the worst wall-exit
 energy over the seeds, and in how many runs an exit fell below one encoder count of travel
 under the full effort limit, and below the end-to-end test's bound, what the encoder lets one

@@ -24,7 +24,7 @@ from typing import Any
 
 from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.scenarios import SCENARIOS, get_scenario
-from edcc_ros.graph import config_dir, load_graph, scenario_parameters, write_params_file
+from edcc_ros.runtime.graph import config_dir, load_graph, scenario_parameters, write_params_file
 
 DEVICES = ('sim', 'driver')
 MODES = ('lockstep', 'realtime')

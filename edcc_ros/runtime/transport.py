@@ -11,7 +11,7 @@ intra_process_manager.hpp), reduced to what a Python graph needs (docs/inprocess
   published on DDS for subscribers in other processes, but only once every in-process
   delivery the publish caused has returned (so after a command has reached the device): the
   message is serialized at ``publish`` (a snapshot, so the publisher may reuse its object;
-  a JointState by :mod:`edcc_ros.cdr` in one ``struct.pack``) and the bytes are written
+  a JointState by :mod:`edcc_ros.runtime.cdr` in one ``struct.pack``) and the bytes are written
   when the outermost ``publish`` of this thread is done. A volatile publisher with no
   matched DDS reader makes no copy.
 - A subscription of a topic that has an in-process publisher has no DDS reader, so it never
@@ -40,7 +40,7 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import serialize_message
 
-from edcc_ros.stopflag import StopFlag
+from edcc_ros.runtime.stopflag import StopFlag
 
 #: Environment variable: ``0`` turns the in-process transport off for this process.
 ENV = 'EDCC_ROS_INPROCESS'
@@ -184,7 +184,7 @@ class _Thread(threading.local):
 
 
 _thread = _Thread()
-# Set from signal handlers: no lock (edcc_ros/stopflag.py).
+# Set from signal handlers: no lock (edcc_ros/runtime/stopflag.py).
 _interrupted = StopFlag()
 
 
@@ -331,10 +331,10 @@ def _flush(th: _Thread) -> None:
 
 
 def _encoder(msg_type: Any) -> Callable[[Any], bytes] | None:
-    """The fast CDR of ``msg_type`` (edcc_ros/cdr.py), None where there is none."""
+    """The fast CDR of ``msg_type`` (edcc_ros/runtime/cdr.py), None where there is none."""
     from sensor_msgs.msg import JointState
 
-    from edcc_ros.cdr import JointStateEncoder
+    from edcc_ros.runtime.cdr import JointStateEncoder
     return JointStateEncoder().encode if msg_type is JointState else None
 
 
