@@ -22,7 +22,7 @@ _HERE = Path(__file__).resolve().parent
 
 def config_dir() -> Path:
     """``config/`` of a source checkout, else ``share/edcc_ros/config`` of an install."""
-    for candidate in (_HERE.parent / 'config',):
+    for candidate in (_HERE.parents[1] / 'config',):
         if (candidate / 'graph.yaml').is_file():
             return candidate
     from ament_index_python.packages import get_package_share_directory
