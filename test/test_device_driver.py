@@ -19,7 +19,7 @@ from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
-from edcc_ros.tools.device_emulator import CommandRecord, DeviceEmulator
+from edcc_ros.drivers.emulator import CommandRecord, DeviceEmulator
 from graph_helpers import ROOT, RosClient
 
 DT = 1e-3

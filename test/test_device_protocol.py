@@ -282,7 +282,7 @@ def test_handshake_with_the_emulator_refuses_a_wrong_version_or_period(tmp_path)
     from edcc_ros.core.device.backend import LinkError
     from edcc_ros.core.device.conversion import conversion_for
     from edcc_ros.core.scenarios import get_scenario
-    from edcc_ros.tools.device_emulator import DeviceEmulator
+    from edcc_ros.drivers.emulator import DeviceEmulator
     sc = get_scenario('pendulum')
     conv = conversion_for(sc.resolution, sc.max_effort)
     for version, period, expect in ((1, 1e-3, 'protocol version 1'),
@@ -312,7 +312,7 @@ def test_emulator_applies_timed_commands_at_their_sample_only(tmp_path):
     from edcc_ros.core.device.conversion import conversion_for
     from edcc_ros.core.device.protocol import STATUS_LATE, STATUS_MISSED
     from edcc_ros.core.scenarios import get_scenario
-    from edcc_ros.tools.device_emulator import DeviceEmulator
+    from edcc_ros.drivers.emulator import DeviceEmulator
     sc = get_scenario('pendulum')
     emu = DeviceEmulator(sc.make_plant(), conversion_for(sc.resolution, sc.max_effort),
                          str(tmp_path / 'dev'), hold=True, default_watchdog_ms=1000)

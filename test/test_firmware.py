@@ -19,7 +19,7 @@ from edcc_ros.core.device.protocol import (decode_sample, DEVICE_RECEIVES, encod
                                            HOST_RECEIVES, SAMPLE, STATUS_ENABLED, STATUS_LATE,
                                            STATUS_MISSED, STATUS_WATCHDOG)
 from edcc_ros.core.plants import LinearPlant
-from edcc_ros.tools.device_emulator import DeviceEmulator
+from edcc_ros.drivers.emulator import DeviceEmulator
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
