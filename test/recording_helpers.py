@@ -23,7 +23,7 @@ from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray
 from rosbags.rosbag2 import Reader
 
-from edcc_ros.tools.analyze_bag import deserialize, parameter_value
+from edcc_ros.api.bags import deserialize, parameter_value
 
 HERE = Path(__file__).resolve().parent
 #: A namespace of this test run's own: a graph of another test run that happens to share the

@@ -17,8 +17,8 @@ from synthetic_graph import messages
 from edcc_ros.core.records import build_record
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.simulation import simulate
-from edcc_ros.tools.analyze_bag import read_bag
-from edcc_ros.tools.reproduce_paper import trajectory_metrics
+from edcc_ros.api.bags import read_bag
+from edcc_ros.api.paper import trajectory_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = 'wall_800'

@@ -5,8 +5,8 @@ import sys
 
 import pytest
 
-from edcc_ros.tools.experiment_args import ArgumentError, parse, parse_value
-from edcc_ros.tools.run_experiment import build_parameters, process_groups
+from edcc_ros.api.experiment import build_parameters, process_groups
+from edcc_ros.api.experiment_args import ArgumentError, parse, parse_value
 from edcc_ros.runtime.graph import load_graph
 from graph_helpers import ROOT
 
@@ -113,8 +113,8 @@ def test_the_executable_exits_2_with_one_line_before_starting_anything(tmp_path)
 
 
 def test_the_argument_handling_never_imports_rclpy():
-    code = ('import sys; from edcc_ros.tools import run_experiment; '
-            "run_experiment.build_parameters(run_experiment.parse(['--out', '/nonexistent'])); "
+    code = ('import sys; from edcc_ros.api import experiment, experiment_args; '
+            "experiment.build_parameters(experiment_args.parse(['--out', '/nonexistent'])); "
             "print('rclpy' in sys.modules)")
     assert subprocess.check_output([sys.executable, '-c', code], text=True).strip() == 'False'
 

@@ -5,7 +5,7 @@ import pytest
 
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.simulation import simulate
-from edcc_ros.tools.reproduce_paper import trajectory_metrics
+from edcc_ros.api.paper import trajectory_metrics
 
 from graph_helpers import run_experiment
 

@@ -8,14 +8,16 @@ import json
 
 import pytest
 
-from edcc_ros.tools.reproduce_paper import main, PAPER_FIGURES, run
+from edcc_ros.api.paper import PAPER_FIGURES, reproduce
+from edcc_ros.tools.reproduce_paper import main
 
 
 @pytest.fixture(scope='module')
 def metrics(tmp_path_factory):
-    return run(tmp_path_factory.mktemp('paper'), ['wall_18k', 'wall_130k_damped', 'wall_800',
-                                                  'cubic', 'sinusoid', 'pendulum', 'prolonged'],
-               ['none', 'tdpa', 'edcc'], figures=False)['scenarios']
+    return reproduce(out=tmp_path_factory.mktemp('paper'),
+                     scenarios=['wall_18k', 'wall_130k_damped', 'wall_800', 'cubic', 'sinusoid',
+                                'pendulum', 'prolonged'],
+                     methods=['none', 'tdpa', 'edcc'], figures=False)['scenarios']
 
 
 def test_wall_18k_unstabilized_releases_about_twice_what_it_absorbed(metrics):

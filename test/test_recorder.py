@@ -14,7 +14,7 @@ from rosbags.interfaces import QosReliability
 
 from recording_helpers import (bag_contents, cpu_seconds, graph_report, GRAPH_TOPICS, NS,
                                reap, start_graph, start_recorder, StatusProbe, stop)
-from edcc_ros.tools.analyze_bag import bag_paths
+from edcc_ros.api.bags import bag_paths
 
 STEPS = 1000
 DT_NS = 1_000_000

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 
 from recording_helpers import (GRAPH_TOPICS, graph_report, NS, reap, start_graph,
                                start_recorder, StatusProbe)
-from edcc_ros.tools.analyze_bag import read_bag
+from edcc_ros.api.bags import read_bag
 from edcc_ros.tools.recover_bag import recover
 
 FLUSH_PERIOD = 0.2   # [s]

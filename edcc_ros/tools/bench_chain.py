@@ -57,12 +57,13 @@ def bench(samples: int, readers: bool) -> dict[str, Any]:
     import numpy as np
     import rclpy
     from rclpy.parameter import Parameter
+    from rclpy.utilities import try_shutdown
 
     from edcc_ros.nodes.common import make_executor
     from edcc_ros.nodes.passivation import PassivationNode
     from edcc_ros.nodes.sim_device import SimDevice
     from edcc_ros.nodes.virtual_environment import VirtualEnvironment
-    from edcc_ros.tools.run_experiment import use_fastdds_profile
+    from edcc_ros.api.experiment import use_fastdds_profile
 
     from rclpy.signals import SignalHandlerOptions
     use_fastdds_profile()
@@ -72,8 +73,9 @@ def bench(samples: int, readers: bool) -> dict[str, Any]:
     dev = SimDevice(parameter_overrides=rt + [
         Parameter('scenario', value='prolonged'), Parameter('duration', value=0.0),
         Parameter('latency_samples', value=samples)])
-    nodes = [dev, VirtualEnvironment(parameter_overrides=rt),
-             PassivationNode(parameter_overrides=rt)]
+    env = VirtualEnvironment(parameter_overrides=rt)
+    pas = PassivationNode(parameter_overrides=rt)
+    nodes = [dev, env, pas]
     executor = make_executor()
     for n in nodes:
         executor.add_node(n)
@@ -81,7 +83,7 @@ def bench(samples: int, readers: bool) -> dict[str, Any]:
     try:
         if readers:
             reader = subprocess.Popen([sys.executable, '-c', _READER, *TOPICS])
-            pubs = [dev._pub, nodes[1]._pub, nodes[2]._cmd_pub, nodes[2]._state_pub]
+            pubs = [dev._pub, env._pub, pas._cmd_pub, pas._state_pub]
             deadline = time.monotonic() + 30.0
             # Each publisher: its in-process receivers + the reader.
             while any(p.get_subscription_count() < n + 1
@@ -107,14 +109,14 @@ def bench(samples: int, readers: bool) -> dict[str, Any]:
         return {'samples': samples, 'readers': readers,
                 'whole_us': _quantiles(whole * 1e-3),
                 'to_command_us': _quantiles(latency),
-                'answered': int(nodes[2].pas.steps), 'load_1min': os.getloadavg()[0]}
+                'answered': int(pas.pas.steps), 'load_1min': os.getloadavg()[0]}
     finally:
         if reader is not None:
             reader.kill()
             reader.wait()
         for n in nodes:
             n.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -82,14 +82,15 @@ def ring_floor(steps: int, timeout: float, best_effort: bool = False) -> dict[st
     ``best_effort``: the real-time QoS instead of the lockstep one (for the QoS comparison).
     """
     import rclpy
+    from rclpy.utilities import try_shutdown
 
     from edcc_ros.nodes.common import make_executor
-    from edcc_ros.tools.run_experiment import _subprocess_env, Collector, use_fastdds_profile
+    from edcc_ros.api.experiment import Collector, subprocess_env, use_fastdds_profile
 
     use_fastdds_profile()
     rclpy.init(args=[])
     collector = Collector('realtime' if best_effort else 'lockstep')
-    child_env = _subprocess_env()
+    child_env = subprocess_env()
     if best_effort:
         child_env['EDCC_BENCH_QOS'] = 'best_effort'
     executor = make_executor()
@@ -121,7 +122,7 @@ def ring_floor(steps: int, timeout: float, best_effort: bool = False) -> dict[st
                 p.kill()
                 p.wait()
         collector.node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return {'steps_per_s': collector.steps_per_s(), 'samples': len(collector.states)}
 
 
@@ -170,7 +171,7 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
     """
     import numpy as np
 
-    from edcc_ros.tools.run_experiment import _subprocess_env, cpu_seconds
+    from edcc_ros.api.experiment import cpu_seconds, subprocess_env
 
     out.mkdir(parents=True, exist_ok=True)
     lat_file = out / 'latency_ns.npy'
@@ -178,7 +179,7 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
     if recorder:
         rec_proc = subprocess.Popen(
             [sys.executable, '-m', 'edcc_ros.nodes.recorder', '--ros-args', '-p',
-             f'output_dir:={out}', '-p', 'bag_name:=bench'], env=_subprocess_env(),
+             f'output_dir:={out}', '-p', 'bag_name:=bench'], env=subprocess_env(),
             stdout=open(out / 'recorder.log', 'wb'), stderr=subprocess.STDOUT)
         extra = [*extra, '--param', 'sim_device:wait_for_subscribers=4',
                  '--param', 'passivation:wait_for_subscribers=2']
@@ -234,7 +235,7 @@ def realtime(out: Path, rate_hz: float, duration: float, timeout: float,
 def recorded_ratio(bag: Path, samples: int) -> float:
     """Joint states of the closed loop in ``bag`` / those sim_device published (real time:
     ``samples`` + 1, from the first answered sample to the last)."""
-    from edcc_ros.tools.analyze_bag import read_bag
+    from edcc_ros.api.bags import read_bag
     try:
         rec = read_bag(bag).record
     except (OSError, ValueError):
@@ -308,7 +309,7 @@ def core(repeats: int) -> dict[str, Any]:
 
 
 def bench(args: argparse.Namespace) -> dict[str, Any]:
-    from edcc_ros.tools.run_experiment import use_fastdds_profile
+    from edcc_ros.api.experiment import use_fastdds_profile
 
     smoke = args.smoke
     n = 300 if smoke else args.lockstep_steps

@@ -24,11 +24,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--out', type=Path, default=Path('out'))
     ap.add_argument('--scenario', default='wall_800', choices=tuple(SCENARIOS))
     args = ap.parse_args(argv)
-    from edcc_ros.tools import analyze_bag, reproduce_paper, run_experiment
+    from edcc_ros.api import bags, experiment, paper
+    from edcc_ros.api.experiment_args import parse
+    from edcc_ros.api.tables import table
 
     print('== 1/3 reproduce_paper', flush=True)
-    reproduce_paper.main(['--out', str(args.out / 'paper')])
-    bags = []
+    doc = paper.reproduce(out=args.out / 'paper')
+    print(table(doc['scenarios']))
+    runs = []
     for method in METHODS:
         print(f'== 2/3 graph: {args.scenario} with {method} (lockstep, one process per node, '
               f'recorded)', flush=True)
@@ -37,14 +40,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             # A bag is never overwritten: a new demo replaces the old run as a whole.
             import shutil
             shutil.rmtree(run_dir)
-        code = run_experiment.main(['--scenario', args.scenario, '--method', method, '--out',
-                                    str(run_dir), '--quiet'])
-        if code:
-            # It said why on one line (2: argument, 130: interrupted, 1: failed run).
+        try:
+            doc, interrupted = experiment.run(parse(['--scenario', args.scenario, '--method',
+                                                     method, '--out', str(run_dir), '--quiet']))
+        except Exception as exc:
+            code = experiment.exit_code(exc)
+            if code is None:
+                raise
+            print(f'demo: error: {exc}', file=sys.stderr)
             return code
-        bags.append(run_dir / 'bag')
+        print(table(doc['scenarios']))
+        if interrupted:
+            print(f'demo: interrupted by {interrupted}', file=sys.stderr)
+            return experiment.EXIT_INTERRUPTED
+        runs.append(run_dir / 'bag')
     print('== 3/3 analyze_bag on the bags just recorded', flush=True)
-    analyze_bag.main([*map(str, bags), '--out', str(args.out / 'graph')])
+    doc, _ = bags.analyze(bags=runs, out=args.out / 'graph')
+    print(table(doc['scenarios']))
     print(f'\nfigures: {args.out}/paper/*.png (the paper), {args.out}/graph/*.png '
           f'(the graph, from its bags)')
     return 0

@@ -30,6 +30,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import get_typestore, Stores
 
+from edcc_ros.core.validation import ParameterError
+
 _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 
@@ -63,7 +65,7 @@ def _records(buf: bytes, pos: int, end: int) -> Iterator[tuple[int, bytes]]:
 def _mcap(path: Path) -> tuple[dict[int, _Channel], list[tuple[int, int, bytes]]]:
     buf = path.read_bytes()
     if not buf.startswith(MCAP_MAGIC):
-        raise ValueError(f'{path} is not an mcap file')
+        raise ParameterError(f'{path} is not an mcap file')
     schemas: dict[int, tuple[str, str]] = {}
     channels: dict[int, _Channel] = {}
     messages: list[tuple[int, int, bytes]] = []
@@ -100,7 +102,7 @@ def _mcap(path: Path) -> tuple[dict[int, _Channel], list[tuple[int, int, bytes]]
             (rlen,) = _U64.unpack_from(body, p)
             records = body[p + 8:p + 8 + rlen]
             if compression:
-                raise ValueError(f'{path}: compressed chunks ({compression}) not supported')
+                raise ParameterError(f'{path}: compressed chunks ({compression}) not supported')
             if len(records) != size or (crc and crc32(records) != crc):
                 break
             for sub_op, sub in _records(records, 0, len(records)):
@@ -133,7 +135,7 @@ def recover(src: Path, dst: Path) -> dict[str, int]:
     """Write the complete part of the bag ``src`` to the new bag ``dst``; counts per topic."""
     mcaps, dbs = sorted(src.glob('*.mcap')), sorted(src.glob('*.db3'))
     if len(mcaps) + len(dbs) != 1:
-        raise ValueError(f'{src}: expected one .mcap or .db3 file')
+        raise ParameterError(f'{src}: expected one .mcap or .db3 file')
     if mcaps:
         plugin, (channels, messages) = StoragePlugin.MCAP, _mcap(mcaps[0])
     else:
@@ -163,7 +165,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         counts = recover(args.bag, args.new)
-    except (ValueError, OSError, sqlite3.Error) as exc:
+    # The bag is the user's file: what it lacks, and what reading it fails on, is theirs.
+    except (ParameterError, OSError, sqlite3.Error) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     for topic, n in counts.items():

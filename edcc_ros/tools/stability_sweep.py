@@ -36,7 +36,7 @@ import numpy as np
 from edcc_ros.core.stability import (CANDIDATES, EFFECTS, Effects, evaluate_point, KNOWLEDGE,
                                      largest_stable_stiffness, METHOD_VARIANTS, Protocol,
                                      run_case, TRACE_COLUMNS)
-from edcc_ros.tools.plotting import format_value
+from edcc_ros.api.plotting import format_value
 
 METHODS = tuple(METHOD_VARIANTS)
 #: The common stiffness is the largest at which both of these are stable at B = 0.

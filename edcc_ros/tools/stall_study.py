@@ -23,7 +23,7 @@ from typing import Any, Sequence
 
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
 from edcc_ros.core.stalls import simulate_stalls
-from edcc_ros.tools.plotting import format_value
+from edcc_ros.api.plotting import format_value
 
 #: (label, knows_limit, prediction)
 SETUPS = (('timed commands only', False, 'velocity'),

@@ -21,6 +21,7 @@ from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.environments import REGISTRY
 from edcc_ros.core.passivation import METHODS, PREDICTIONS, UNANSWERED, VARIANTS
 from edcc_ros.core.scenarios import PLANTS, SCENARIOS, SETPOINTS
+from edcc_ros.core.validation import ParameterError
 from edcc_ros.runtime.graph import default_parameters, HARDWARE_COMMAND_DELAY, load_graph
 
 MODES = ('lockstep', 'realtime')
@@ -42,7 +43,7 @@ CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
 OWNED = {'mode': '--mode'}
 
 
-class ArgumentError(ValueError):
+class ArgumentError(ParameterError):
     """A bad command line; the message is one line and names the argument."""
 
 
