@@ -5,9 +5,11 @@ import sys
 
 import pytest
 
-from edcc_ros.api.experiment import build_parameters, process_groups
+from edcc_ros.api.experiment import build_parameters, exit_code, process_groups, StartupError
 from edcc_ros.api.experiment_args import ArgumentError, parse, parse_value
+from edcc_ros.core.validation import ParameterError
 from edcc_ros.runtime.graph import load_graph
+from edcc_ros.tools import run_experiment
 from graph_helpers import ROOT
 
 
@@ -110,6 +112,25 @@ def test_the_executable_exits_2_with_one_line_before_starting_anything(tmp_path)
     assert proc.returncode == 2
     assert proc.stderr.count('\n') == 1 and 'passivation.method' in proc.stderr, proc.stderr
     assert proc.stdout == '' and not out.exists()
+
+
+def test_a_bad_argument_is_a_parameter_error_and_a_defect_keeps_its_traceback(
+        tmp_path, monkeypatch, capsys):
+    with pytest.raises(ParameterError):
+        parse(['--out', str(tmp_path), '--duration', 'soon'])
+    assert issubclass(ArgumentError, ParameterError)
+    # A node that refused its parameters (exit 2) is the user's; a crash (1) is the run's.
+    refused = StartupError.__new__(StartupError)
+    refused.code = 2
+    assert [exit_code(e) for e in (ParameterError('x'), refused, RuntimeError('x'),
+                                   TimeoutError('x'), KeyError('x'))] == [2, 2, 1, 1, None]
+
+    def defect(args):
+        raise KeyError('a bug, not a configuration')
+    monkeypatch.setattr(run_experiment, 'run', defect)
+    with pytest.raises(KeyError):
+        run_experiment.main(['--out', str(tmp_path / 'out')])
+    assert capsys.readouterr().err == ''
 
 
 def test_the_argument_handling_never_imports_rclpy():
