@@ -1,0 +1,443 @@
+"""N-DOF scenarios: a hand that presses into a Cartesian environment and slides along it.
+
+The hand is the 1-DOF scenarios' hand (:mod:`edcc_ros.core.scenarios`, ``prolonged``) in task
+space: a spring and damper to a moving set-point. Its set-point (:class:`HandPath`) runs
+through smooth segments, each a line or an arc with a cosine velocity profile (velocity zero at
+every waypoint, continuous everywhere): approach and press the set-point into the surface,
+hold, slide (or circle) along the surface, hold, release.
+
+The closed loop :func:`simulate_nd` runs the 1-DOF loop's one-sample order
+(:mod:`edcc_ros.core.simulation`) in N DOF:
+
+1. the device samples its encoders: q[k] and the backward-difference velocity qd[k];
+2. the environment computes its task-space force at ``x = fk(q)``, ``dx/dt = J qd``, and the
+   contact geometry; ``f_c = J^T f`` and each face's ``g_i = J^T n_i``;
+3. the passivation observes E[k] with the joint forces applied over [k-1, k] and returns f[k];
+4. the device applies ``tau[k] = -f[k]`` (saturated per joint) and advances one sample.
+
+The stiff settings are the paper's (CONVENTIONS.md, Section III): 1 kHz, an 18 kN/m wall, a
+0.1 kg device (plus 0.1 kg of hand); the hand damps 2 N·s/m, far less than the ``K dt / 2 = 9
+N·s/m`` a sampled 18 kN/m spring needs to stay passive, so without passivation the pressed
+contact is unstable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from edcc_ros.core.cartesian import CartesianEnvironment, make_cartesian_environment
+from edcc_ros.core.kinematics import (CartesianKinematics, PlanarArm2, solve_transpose, times,
+                                      transpose_times)
+from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS, NdGuards
+from edcc_ros.core.multidof_plants import (cartesian_device, Hand, MultiDofDevice,
+                                           planar_arm_device)
+from edcc_ros.core.validation import ParameterError
+
+Vector = tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a hand path, from ``t0`` to ``t1`` [s].
+
+    ``line``: from ``start`` to ``end``. ``arc``: from ``start`` about the axis ``axis``
+    (unit vector, right-handed) through ``center`` by ``angle`` [rad]; ``end`` is ignored.
+    """
+
+    t0: float
+    t1: float
+    kind: str
+    start: Vector
+    end: Vector = ()
+    center: Vector = ()
+    axis: Vector = ()
+    angle: float = 0.0
+
+
+def _rotate(v: Sequence[float], axis: Sequence[float], angle: float) -> list[float]:
+    """Rodrigues: ``v`` rotated about the unit ``axis`` by ``angle`` (2-D: about +z)."""
+    if len(v) == 2:
+        c, s = math.cos(angle), math.sin(angle)
+        return [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+    k = axis
+    c, s = math.cos(angle), math.sin(angle)
+    kv = k[0] * v[0] + k[1] * v[1] + k[2] * v[2]
+    cross = (k[1] * v[2] - k[2] * v[1], k[2] * v[0] - k[0] * v[2], k[0] * v[1] - k[1] * v[0])
+    return [v[i] * c + cross[i] * s + k[i] * kv * (1.0 - c) for i in range(3)]
+
+
+class HandPath:
+    """A piecewise set-point r(t), r'(t) through :class:`Segment` s; held before the first
+    and after the last."""
+
+    def __init__(self, segments: Sequence[Segment]) -> None:
+        if not segments:
+            raise ParameterError('a hand path needs at least one segment')
+        for a, b in zip(segments, segments[1:]):
+            if b.t0 < a.t1:
+                raise ParameterError(f'hand path segments overlap at t = {b.t0!r} s')
+        for s in segments:
+            if not s.t1 > s.t0:
+                raise ParameterError(f'hand path segment must end after it starts: {s!r}')
+            if s.kind not in ('line', 'arc'):
+                raise ParameterError(f'unknown hand path segment kind {s.kind!r}')
+        self.segments = tuple(segments)
+        self.dim = len(segments[0].start)
+        self._ends = [self._at(s, 1.0)[0] for s in self.segments]
+
+    def _at(self, s: Segment, tau: float) -> tuple[list[float], list[float]]:
+        """Position and velocity at the fraction ``tau`` of segment ``s``."""
+        duration = s.t1 - s.t0
+        u = 0.5 * (1.0 - math.cos(math.pi * tau))
+        du = 0.5 * math.pi * math.sin(math.pi * tau) / duration
+        if s.kind == 'line':
+            r = [a + u * (b - a) for a, b in zip(s.start, s.end)]
+            rd = [du * (b - a) for a, b in zip(s.start, s.end)]
+            return r, rd
+        rel = [a - c for a, c in zip(s.start, s.center)]
+        theta = u * s.angle
+        r_rel = _rotate(rel, s.axis, theta)
+        r = [c + v for c, v in zip(s.center, r_rel)]
+        # d/dt of R(theta) rel = omega x (R rel), omega = axis dtheta/dt.
+        w = du * s.angle
+        if self.dim == 2:
+            rd = [-w * r_rel[1], w * r_rel[0]]
+        else:
+            k = s.axis
+            rd = [w * (k[1] * r_rel[2] - k[2] * r_rel[1]), w * (k[2] * r_rel[0] - k[0] * r_rel[2]),
+                  w * (k[0] * r_rel[1] - k[1] * r_rel[0])]
+        return r, rd
+
+    def __call__(self, t: float) -> tuple[list[float], list[float]]:
+        still = [0.0] * self.dim
+        if t <= self.segments[0].t0:
+            return list(self.segments[0].start), still
+        for i, s in enumerate(self.segments):
+            if t < s.t1:
+                if t < s.t0:
+                    return list(self._ends[i - 1]), still
+                return self._at(s, (t - s.t0) / (s.t1 - s.t0))
+        return list(self._ends[-1]), still
+
+
+@dataclass(frozen=True)
+class NdScenario:
+    """An N-DOF experiment: device, environment, hand path, and the sliding window.
+
+    ``device`` is ``cartesian`` or ``planar_arm`` with ``device_params`` (keyword arguments of
+    :func:`cartesian_device` / :func:`planar_arm_device`, without dt, hand and position);
+    ``start`` is the tool's start point in task space [m] (the arm starts there at rest, elbow
+    ``elbow``). ``slide`` is the window [s] over which the hand slides along the surface.
+    ``guards`` are in task space (``edcc_normal`` damps along task-space normals);
+    ``joint_guards`` in joint space (``tdpa`` and ``edcc_axis`` damp joint velocities), the
+    same as ``guards`` if None (a Cartesian device, whose joints are its task axes).
+    """
+
+    name: str
+    description: str
+    device: str
+    device_params: Mapping[str, object]
+    environment: str
+    environment_params: Mapping[str, float]
+    start: Vector
+    path: tuple[Segment, ...]
+    slide: tuple[float, float]
+    duration: float
+    dt: float = 1e-3
+    hand_stiffness: float = 500.0
+    hand_damping: float = 2.0
+    guards: NdGuards = field(default_factory=NdGuards)
+    joint_guards: NdGuards | None = None
+    elbow: float = 1.0
+    divergence_limit: float = 0.5
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def task_dim(self) -> int:
+        return len(self.start)
+
+    def make_environment(self) -> CartesianEnvironment:
+        return make_cartesian_environment(self.environment, self.task_dim,
+                                          **self.environment_params)
+
+    def make_hand(self) -> Hand:
+        return Hand(self.hand_stiffness, self.hand_damping, HandPath(self.path))
+
+    def start_joints(self) -> list[float]:
+        if self.device == 'planar_arm':
+            return self._arm().inverse(self.start, self.elbow)
+        return list(self.start)
+
+    def _arm(self) -> PlanarArm2:
+        p = self.device_params
+        return PlanarArm2(float(p.get('l1', 0.2)), float(p.get('l2', 0.2)))  # type: ignore
+
+    def make_device(self) -> MultiDofDevice:
+        kw = dict(self.device_params)
+        if self.device == 'cartesian':
+            return cartesian_device(self.dt, hand=self.make_hand(), position=self.start,
+                                    axes=self.task_dim, **kw)  # type: ignore[arg-type]
+        if self.device == 'planar_arm':
+            return planar_arm_device(self.dt, hand=self.make_hand(),
+                                     position=self.start_joints(), **kw)  # type: ignore
+        raise ParameterError(f'unknown N-DOF device {self.device!r}; expected cartesian or '
+                             'planar_arm')
+
+    def reference_joints(self, env: CartesianEnvironment) -> list[float]:
+        """q* of ``edcc_axis``: the joints at the surface point nearest to the start."""
+        anchor = env.anchor(self.start)
+        if self.device == 'planar_arm':
+            return self._arm().inverse(anchor, self.elbow)
+        return anchor
+
+
+def _unit(v: Sequence[float]) -> Vector:
+    n = math.sqrt(sum(c * c for c in v))
+    return tuple(c / n for c in v)
+
+
+def _along(p: Sequence[float], d: Sequence[float], s: float) -> Vector:
+    return tuple(a + s * b for a, b in zip(p, d))
+
+
+def _press_slide(start: Vector, surface: Vector, normal: Vector, tangent: Vector,
+                 depth: float, length: float, t: Sequence[float]) -> tuple[Segment, ...]:
+    """Approach and press to ``depth`` behind ``surface`` along ``normal``, slide ``length``
+    along ``tangent``, release to 0.05 m outside. ``t``: the six segment boundaries [s]."""
+    press = _along(surface, normal, depth)
+    slid = _along(press, tangent, length)
+    out = _along(_along(surface, tangent, length), normal, -0.05)
+    return (Segment(t[0], t[1], 'line', start, press),
+            Segment(t[2], t[3], 'line', press, slid),
+            Segment(t[4], t[5], 'line', slid, out))
+
+
+_TIMES = (0.0, 0.4, 0.8, 1.8, 2.0, 2.4)
+_CART = {'mass': 0.2, 'damping': 0.0, 'max_effort': 100.0}
+#: Task-space guards: 1 mm/s, 50 N, and a damping coefficient of at most 1000 N·s/m, five
+#: times m / dt of the 0.2 kg tool (docs/multidof.md, "Guards", how it was chosen).
+_GUARDS = NdGuards(velocity_threshold=1e-3, max_force=50.0, max_damping=1000.0)
+#: The arm's joint-space guards (TDPA and per-joint EDCC damp joint velocities): the task
+#: values over the 0.2 m links, and 2 I / dt of the distal joint (0.004 kg·m^2).
+_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-3, max_force=10.0, max_damping=8.0)
+_WALL = {'stiffness': 18000.0, 'damping': 0.0}
+
+_N_WALL = _unit((2.0, 1.0, 2.0))
+_T_WALL = _unit((1.0, 0.0, -1.0))
+_N_C1, _N_C2 = _unit((1.0, 1.0, 0.0)), (0.0, 0.0, 1.0)
+_T_CORNER = _unit((1.0, -1.0, 0.0))
+_CORNER_POINT = (0.1 * _N_C1[0], 0.1 * _N_C1[1], 0.1)
+
+
+def _sphere_path() -> tuple[Segment, ...]:
+    r_press = 0.05 - 0.02
+    return (Segment(0.0, 0.4, 'line', (0.15, 0.0, 0.0), (r_press, 0.0, 0.0)),
+            Segment(0.8, 2.3, 'arc', (r_press, 0.0, 0.0), center=(0.0, 0.0, 0.0),
+                    axis=_unit((0.0, 1.0, 1.0)), angle=math.pi),
+            Segment(2.5, 2.9, 'line', (-r_press, 0.0, 0.0), (-0.1, 0.0, 0.0)))
+
+
+def _corner_path() -> tuple[Segment, ...]:
+    d = 0.02
+    press = tuple(c + d * (a + b) for c, a, b in zip(_CORNER_POINT, _N_C1, _N_C2))
+    slid = _along(press, _T_CORNER, 0.1)
+    out = tuple(c - 0.05 * (a + b) for c, a, b in zip(slid, _N_C1, _N_C2))
+    return (Segment(0.0, 0.4, 'line', (0.0, 0.0, 0.0), press),
+            Segment(0.8, 1.8, 'line', press, slid),
+            Segment(2.0, 2.4, 'line', slid, out))
+
+
+def _arm_path() -> tuple[Segment, ...]:
+    return _press_slide((0.1, 0.15), (0.1, 0.25), (0.0, 1.0), (1.0, 0.0), 0.02, 0.12,
+                        _TIMES)
+
+
+NDOF_SCENARIOS: dict[str, NdScenario] = {
+    s.name: s for s in (
+        NdScenario(
+            'wall_3d_slide', 'press into an oblique 18 kN/m plane (normal (2,1,2)/3) with a '
+            'hand (500 N/m, 2 N·s/m) and slide 0.1 m along it',
+            'cartesian', _CART, 'plane',
+            {**_WALL, 'normal_x': _N_WALL[0], 'normal_y': _N_WALL[1], 'normal_z': _N_WALL[2],
+             'offset': 0.1},
+            (0.0, 0.0, 0.0),
+            _press_slide((0.0, 0.0, 0.0), _along((0.0, 0.0, 0.0), _N_WALL, 0.1), _N_WALL,
+                         _T_WALL, 0.02, 0.1, _TIMES),
+            (0.8, 1.8), 2.6, guards=_GUARDS),
+        NdScenario(
+            'sphere_3d', 'press 20 mm into an 18 kN/m sphere (R = 50 mm) from outside and '
+            'circle half way around it',
+            'cartesian', _CART, 'sphere', {**_WALL, 'radius': 0.05},
+            (0.15, 0.0, 0.0), _sphere_path(), (0.8, 2.3), 3.1, guards=_GUARDS),
+        NdScenario(
+            'corner_3d', 'press into the inside corner of two 18 kN/m walls (normals '
+            '(1,1,0)/sqrt2 and (0,0,1)) and slide 0.1 m along their edge',
+            'cartesian', _CART, 'corner',
+            {**_WALL, 'normal1_x': _N_C1[0], 'normal1_y': _N_C1[1], 'normal1_z': 0.0,
+             'offset1': 0.1, 'normal2_x': 0.0, 'normal2_y': 0.0, 'normal2_z': 1.0,
+             'offset2': 0.1},
+            (0.0, 0.0, 0.0), _corner_path(), (0.8, 1.8), 2.6, guards=_GUARDS),
+        NdScenario(
+            'planar_arm_wall', '2-link planar arm (0.2 m + 0.2 m) pressing into an 18 kN/m '
+            'wall at y = 0.25 m and sliding 0.12 m along it',
+            'planar_arm', {'l1': 0.2, 'l2': 0.2, 'inertia': (0.008, 0.004), 'damping': 0.0,
+                           'max_effort': 20.0},
+            'plane', {**_WALL, 'normal_x': 0.0, 'normal_y': 1.0, 'normal_z': 0.0,
+                      'offset': 0.25},
+            (0.1, 0.15), _arm_path(), (0.8, 1.8), 2.6, guards=_GUARDS,
+            joint_guards=_ARM_JOINT_GUARDS),
+    )
+}
+
+
+def get_nd_scenario(name: str) -> NdScenario:
+    """Look an N-DOF scenario up by name, with a clear error if unknown."""
+    try:
+        return NDOF_SCENARIOS[name]
+    except KeyError:
+        raise ParameterError(f'unknown N-DOF scenario {name!r}; expected one of '
+                             f'{", ".join(NDOF_SCENARIOS)}') from None
+
+
+@dataclass
+class NdTrajectory:
+    """Per-sample records of one N-DOF run, SI units; arrays have ``steps`` rows.
+
+    Joint space (n columns): ``q``, ``qd``, ``fc_joint``, ``force`` (commanded f),
+    ``applied`` (applied f, resisting sign), ``passivation_joint`` (f_d).
+    Task space (m columns): ``x`` (fk of the sampled q), ``true_x``, ``fc`` (environment
+    force), ``applied_task`` and ``passivation`` (the task-space forces F with J^T F equal
+    to the joint forces). Faces (K columns): ``depth``, ``face_energy``; ``normal`` is
+    (steps, K, m).
+    """
+
+    scenario: str
+    method: str
+    variant: str
+    dt: float
+    slide: tuple[float, float]
+    time: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    x: np.ndarray
+    true_x: np.ndarray
+    fc: np.ndarray
+    fc_joint: np.ndarray
+    force: np.ndarray
+    applied: np.ndarray
+    applied_task: np.ndarray
+    passivation_joint: np.ndarray
+    passivation: np.ndarray
+    energy: np.ndarray
+    face_energy: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    diverged: bool = False
+    counters: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.time)
+
+
+def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
+                guards: NdGuards | None = None) -> NdTrajectory:
+    """Run ``scenario`` with an N-DOF ``method`` (:data:`NDOF_METHODS`).
+
+    The run stops early, flagged ``diverged``, if the tool leaves ``divergence_limit`` [m]
+    around its start or the state stops being finite.
+
+    :param guards: instead of the scenario's (``guards`` or ``joint_guards`` by method).
+    """
+    if method not in NDOF_METHODS:
+        raise ParameterError(f'unknown N-DOF method {method!r}; expected one of '
+                             f'{", ".join(NDOF_METHODS)}')
+    env = scenario.make_environment()
+    device = scenario.make_device()
+    kin = device.kinematics
+    nj, m, faces = device.joints, kin.task_dim, env.faces
+    if guards is None:
+        guards = (scenario.guards if method == 'edcc_normal' or scenario.joint_guards is None
+                  else scenario.joint_guards)
+    pas = MultiDofPassivator(scenario.dt, nj, method, variant, guards, faces)
+    reference = scenario.reference_joints(env)
+    steps = scenario.steps
+    cols = {name: np.zeros((steps, width)) for name, width in (
+        ('q', nj), ('qd', nj), ('x', m), ('true_x', m), ('fc', m), ('fc_joint', nj),
+        ('force', nj), ('applied', nj), ('applied_task', m), ('passivation_joint', nj),
+        ('passivation', m), ('face_energy', faces), ('depth', faces))}
+    energy = np.zeros(steps)
+    normal = np.zeros((steps, faces, m))
+    contact = env.new_contact()
+    jac = kin.new_jacobian()
+    x, xd, true_x = [0.0] * m, [0.0] * m, [0.0] * m
+    fc_joint = [0.0] * nj
+    grads = [[0.0] * nj for _ in range(faces)]
+    shares = [[0.0] * nj for _ in range(faces)]
+    effort = [0.0] * nj
+    applied_prev = [0.0] * nj
+    start = list(scenario.start)
+    limit = scenario.divergence_limit
+    diverged, done = False, steps
+    for k in range(steps):
+        kin.fk_into(device.true_position, true_x)
+        dist = math.sqrt(sum((a - b) ** 2 for a, b in zip(true_x, start)))
+        if not (math.isfinite(dist) and dist <= limit):
+            diverged, done = True, k
+            break
+        device.read()
+        y, v = device.position, device.velocity
+        kin.fk_into(y, x)
+        kin.jacobian_into(y, jac)
+        times(jac, v, xd)
+        env.evaluate(x, xd, contact)
+        transpose_times(jac, contact.force, fc_joint)
+        for i in range(faces):
+            transpose_times(jac, contact.normal[i], grads[i])
+            fn = contact.normal_force[i]
+            for j in range(nj):
+                shares[i][j] = fn * grads[i][j]
+        f = pas.step(y, v, fc_joint, applied_prev, reference, contact.depth, grads, shares)
+        for j in range(nj):
+            effort[j] = -f[j]
+        applied = device.write(effort)
+        for j in range(nj):
+            applied_prev[j] = -applied[j]
+        cols['q'][k] = y
+        cols['qd'][k] = v
+        cols['x'][k] = x
+        cols['true_x'][k] = true_x
+        cols['fc'][k] = contact.force
+        cols['fc_joint'][k] = fc_joint
+        cols['force'][k] = f
+        cols['applied'][k] = applied_prev
+        cols['passivation_joint'][k] = pas.passivation_force
+        cols['face_energy'][k] = (pas.face_energy if method == 'edcc_normal'
+                                  else [math.nan] * faces)
+        cols['depth'][k] = contact.depth
+        normal[k] = contact.normal
+        energy[k] = pas.energy
+        if not isinstance(kin, CartesianKinematics):
+            cols['applied_task'][k] = solve_transpose(jac, applied_prev)
+            cols['passivation'][k] = solve_transpose(jac, pas.passivation_force)
+        else:
+            cols['applied_task'][k] = applied_prev
+            cols['passivation'][k] = pas.passivation_force
+    trimmed = {name: col[:done] for name, col in cols.items()}
+    return NdTrajectory(
+        scenario=scenario.name, method=method, variant=variant, dt=scenario.dt,
+        slide=scenario.slide, time=np.arange(done) * scenario.dt, energy=energy[:done],
+        normal=normal[:done], diverged=diverged,
+        counters={'velocity_guard': pas.velocity_guard_count,
+                  'force_guard': pas.force_guard_count,
+                  'damping_guard': pas.damping_guard_count,
+                  'passivation': pas.passivation_count,
+                  'saturation': device.saturation_count},
+        **trimmed)
