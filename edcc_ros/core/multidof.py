@@ -331,7 +331,8 @@ class MultiDofPassivator:
             self.reference_energy[i] = ref
             alpha = 0.0
             if violated:
-                if abs(pdot_dt) < guards.velocity_threshold * dt:
+                # Sliding at constant depth has no normal rate at all: nothing to damp along.
+                if pdot_dt == 0.0 or abs(pdot_dt) < guards.velocity_threshold * dt:
                     self.velocity_guard_count += 1
                 else:
                     alpha = -(e_pred_energy - ref) / pdot_dt

@@ -132,7 +132,8 @@ class NdScenario:
     :func:`cartesian_device` / :func:`planar_arm_device`, without dt, hand and position);
     ``start`` is the tool's start point in task space [m] (the arm starts there at rest, elbow
     ``elbow``). ``slide`` is the window [s] over which the hand slides along the surface.
-    ``guards`` are in task space (``edcc_normal`` damps along task-space normals);
+    ``hand_force`` is a constant push added to the hand's spring and damper [N] (the paper's
+    Section III human is 1 N and no spring). ``guards`` are in task space (``edcc_normal`` damps along task-space normals);
     ``joint_guards`` in joint space (``tdpa`` and ``edcc_axis`` damp joint velocities), the
     same as ``guards`` if None (a Cartesian device, whose joints are its task axes).
     """
@@ -150,6 +151,7 @@ class NdScenario:
     dt: float = 1e-3
     hand_stiffness: float = 500.0
     hand_damping: float = 2.0
+    hand_force: Vector = ()
     guards: NdGuards = field(default_factory=NdGuards)
     joint_guards: NdGuards | None = None
     elbow: float = 1.0
@@ -168,7 +170,7 @@ class NdScenario:
                                           **self.environment_params)
 
     def make_hand(self) -> Hand:
-        return Hand(self.hand_stiffness, self.hand_damping, HandPath(self.path))
+        return Hand(self.hand_stiffness, self.hand_damping, HandPath(self.path), self.hand_force)
 
     def start_joints(self) -> list[float]:
         if self.device == 'planar_arm':
