@@ -108,7 +108,8 @@ class HandPath:
             rd = [-w * r_rel[1], w * r_rel[0]]
         else:
             k = s.axis
-            rd = [w * (k[1] * r_rel[2] - k[2] * r_rel[1]), w * (k[2] * r_rel[0] - k[0] * r_rel[2]),
+            rd = [w * (k[1] * r_rel[2] - k[2] * r_rel[1]),
+                  w * (k[2] * r_rel[0] - k[0] * r_rel[2]),
                   w * (k[0] * r_rel[1] - k[1] * r_rel[0])]
         return r, rd
 
@@ -133,9 +134,10 @@ class NdScenario:
     ``start`` is the tool's start point in task space [m] (the arm starts there at rest, elbow
     ``elbow``). ``slide`` is the window [s] over which the hand slides along the surface.
     ``hand_force`` is a constant push added to the hand's spring and damper [N] (the paper's
-    Section III human is 1 N and no spring). ``guards`` are in task space (``edcc_normal`` damps along task-space normals);
-    ``joint_guards`` in joint space (``tdpa`` and ``edcc_axis`` damp joint velocities), the
-    same as ``guards`` if None (a Cartesian device, whose joints are its task axes).
+    Section III human is 1 N and no spring). ``guards`` are in task space (``edcc_normal``
+    damps along task-space normals); ``joint_guards`` in joint space (``tdpa`` and
+    ``edcc_axis`` damp joint velocities), the same as ``guards`` if None (a Cartesian device,
+    whose joints are its task axes).
     """
 
     name: str

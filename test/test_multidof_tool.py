@@ -1,0 +1,28 @@
+"""reproduce_multidof: figures, metrics.json and the table, on a small run."""
+
+import json
+
+import pytest
+
+from edcc_ros.tools.reproduce_multidof import main
+
+
+def test_writes_figures_and_metrics(tmp_path, capsys):
+    assert main(['--out', str(tmp_path), '--scenario', 'planar_arm_wall',
+                 '--method', 'tdpa', '--method', 'edcc_normal']) == 0
+    for kind in ('path', 'energy', 'passivation'):
+        assert (tmp_path / f'planar_arm_wall_{kind}.png').stat().st_size > 10_000
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    runs = doc['scenarios']['planar_arm_wall']
+    assert set(runs) == {'tdpa', 'edcc_normal'}
+    assert runs['tdpa']['tangential_braking_work_j'] > 0.01
+    captured = capsys.readouterr()
+    assert '[1/1] planar_arm_wall' in captured.err
+    assert '| planar_arm_wall | edcc_normal |' in captured.out
+
+
+def test_refuses_a_bad_damping_cap(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(['--out', str(tmp_path), '--no-figures', '--max-damping', '0'])
+    assert exc.value.code == 2
+    assert '--max-damping must be > 0' in capsys.readouterr().err
