@@ -26,3 +26,7 @@ def test_refuses_a_bad_damping_cap(tmp_path, capsys):
         main(['--out', str(tmp_path), '--no-figures', '--max-damping', '0'])
     assert exc.value.code == 2
     assert '--max-damping must be > 0' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(['--out', str(tmp_path), '--no-figures', '--stiffness', 'inf'])
+    assert exc.value.code == 2
+    assert '--stiffness must be finite' in capsys.readouterr().err
