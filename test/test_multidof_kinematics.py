@@ -197,3 +197,18 @@ def test_arm_hand_pulls_the_tool_towards_its_setpoint():
         device.read()
         device.write([0.0, 0.0])
     assert kin.fk(device.true_position) == pytest.approx(target, abs=1e-4)
+
+
+def test_update_is_all_or_nothing():
+    env = make_cartesian_environment('plane', 3, stiffness=1000.0, offset=0.1)
+    env.update(stiffness=2000.0, normal_x=0.0, normal_y=2.0)
+    contact = env.new_contact()
+    env.evaluate([0.0, 0.15, 0.0], [0.0, 0.0, 0.0], contact)
+    assert contact.force == pytest.approx([0.0, 100.0, 0.0])
+    with pytest.raises(ParameterError, match='zero vector'):
+        env.update(stiffness=5.0, normal_y=0.0)
+    env.evaluate([0.0, 0.15, 0.0], [0.0, 0.0, 0.0], contact)
+    assert contact.force == pytest.approx([0.0, 100.0, 0.0])
+    assert env.stiffness == 2000.0 and env.params['normal_y'] == 2.0
+    with pytest.raises(ParameterError, match='unknown parameter'):
+        env.update(friction=0.3)

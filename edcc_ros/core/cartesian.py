@@ -85,11 +85,30 @@ class CartesianEnvironment(ABC):
                                  f'environment {self.kind!r}; expected {sorted(self.PARAMETERS)}')
         values = {name: default for name, (default, _) in self.PARAMETERS.items()}
         values.update(params)
-        self.params = {name: finite(f'{self.kind}.{name}', v) for name, v in values.items()}
-        non_negative(f'{self.kind}.stiffness', self.params['stiffness'])
-        self.stiffness = self.params['stiffness']
-        self.damping = self.params['damping']
-        self.configure(self.params)
+        self.params: dict[str, float] = {}
+        self._apply(values)
+
+    def _apply(self, values: Mapping[str, float]) -> None:
+        checked = {name: finite(f'{self.kind}.{name}', v) for name, v in values.items()}
+        non_negative(f'{self.kind}.stiffness', checked['stiffness'])
+        old = self.params
+        self.params = checked
+        try:
+            self.configure(checked)
+        except ValueError:
+            self.params = old
+            if old:
+                self.configure(old)
+            raise
+        self.stiffness = checked['stiffness']
+        self.damping = checked['damping']
+
+    def update(self, **params: float) -> None:
+        """Change parameters at run time; all or nothing, the old values stay on error."""
+        unknown = set(params) - set(self.PARAMETERS)
+        if unknown:
+            raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for {self.kind!r}')
+        self._apply({**self.params, **params})
 
     def new_contact(self) -> Contact:
         return Contact(self.dim, self.faces)

@@ -107,10 +107,15 @@ def energy_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
     axes[1].set_ylim(-2e-3, 1e-2)
     axes[1].axhline(-1e-4, color='k', ls=':', lw=0.8)
     axes[1].set(title='near zero (dotted: -1e-4 J)', xlabel='time [s]', ylabel='E [J]')
+    return _save(plt, fig, axes, path, f'{name}: joint-space energy')
+
+
+def _save(plt: Any, fig: Any, axes: Any, path: Path, title: str) -> Path:
+    """Grid and legend on every axis, then title, write and close the figure."""
     for ax in axes:
         ax.grid(True, lw=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f'{name}: joint-space energy')
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -130,13 +135,7 @@ def passivation_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> 
     for ax, title in zip(axes, ('along the normal, F_d . n [N]', 'tangential, |P_t F_d| [N]')):
         ax.axvspan(*slide, color='0.9', zorder=0)
         ax.set(title=f'passivation force {title}', xlabel='time [s] (grey: sliding)')
-        ax.grid(True, lw=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(f'{name}: passivation force')
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, axes, path, f'{name}: passivation force')
 
 
 def table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
