@@ -52,17 +52,25 @@ def test_tdpa_and_edcc_normal_keep_the_contact_bounded(metrics, name, method):
     assert m['normal_oscillation_m'] < 2.5e-3
 
 
+@pytest.mark.parametrize('name', ['wall_3d_slide', 'sphere_3d'])
+def test_edcc_normal_keeps_the_slides_on_a_plane_and_a_sphere_passive(metrics, name):
+    m = metrics[name]['edcc_normal']
+    assert m['min_energy_j'] >= -1e-4
+    assert m['energy_below_tolerance_samples'] == 0
+
+
 @pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
 def test_energy_stays_within_what_was_measured(metrics, name):
-    """Target E >= -1e-4 J: missed by EDCC-normal in isolated samples (at most 8 per run,
-    minimum -5.4e-4 J) and by TDPA (minimum -1.8e-3 J, its one-sample dips at impact);
-    the unpassivated loop reaches -1.6 J to -11 J."""
+    """Target E >= -1e-4 J: met by EDCC-normal on the plane and the sphere; missed on the
+    corner and the arm in isolated samples (at most 10 per run, minimum -6.5e-4 J), and by
+    TDPA everywhere (minimum -1.9e-3 J, its one-sample dip at impact the largest); the
+    unpassivated loop reaches -1.6 J to -11 J. Both end every run with E > 0."""
     edcc, tdpa = metrics[name]['edcc_normal'], metrics[name]['tdpa']
-    assert edcc['min_energy_j'] > -6e-4
-    assert edcc['energy_below_tolerance_samples'] <= 8
+    assert edcc['min_energy_j'] > -7e-4
+    assert edcc['energy_below_tolerance_samples'] <= 10
     assert tdpa['min_energy_j'] > -2e-3
-    assert edcc['final_energy_j'] > -1e-4
-    assert tdpa['final_energy_j'] > -1e-4
+    assert edcc['final_energy_j'] > 0.0
+    assert tdpa['final_energy_j'] > 0.0
 
 
 @pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
@@ -74,8 +82,9 @@ def test_edcc_normal_does_not_brake_the_slide(metrics, name):
     assert edcc['normal_passivation_work_j'] > 0.0
 
 
-def test_wall_slide_edcc_has_lower_peak_force_than_tdpa(metrics):
-    m = metrics['wall_3d_slide']
+@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
+def test_edcc_normal_has_a_lower_peak_force_than_tdpa(metrics, name):
+    m = metrics[name]
     assert m['edcc_normal']['peak_passivation_force_n'] < m['tdpa']['peak_passivation_force_n']
 
 

@@ -225,12 +225,13 @@ def _press_slide(start: Vector, surface: Vector, normal: Vector, tangent: Vector
 
 _TIMES = (0.0, 0.4, 0.8, 1.8, 2.0, 2.4)
 _CART = {'mass': 0.2, 'damping': 0.0, 'max_effort': 100.0}
-#: Task-space guards: 1 mm/s, 50 N, and a damping coefficient of at most 1000 N·s/m, five
-#: times m / dt of the 0.2 kg tool (docs/multidof.md, "Guards", how it was chosen).
-_GUARDS = NdGuards(velocity_threshold=1e-3, max_force=50.0, max_damping=1000.0)
+#: Task-space guards: the 1-DOF default threshold (0.1 mm/s), 50 N, and a damping
+#: coefficient of at most 1000 N·s/m, five times m / dt of the 0.2 kg tool (docs/multidof.md,
+#: "Guards", how it was chosen).
+_GUARDS = NdGuards(velocity_threshold=1e-4, max_force=50.0, max_damping=1000.0)
 #: The arm's joint-space guards (TDPA and per-joint EDCC damp joint velocities): the task
 #: values over the 0.2 m links, and 2 I / dt of the distal joint (0.004 kg·m^2).
-_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-3, max_force=10.0, max_damping=8.0)
+_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-4, max_force=10.0, max_damping=8.0)
 _WALL = {'stiffness': 18000.0, 'damping': 0.0}
 
 _N_WALL = _unit((2.0, 1.0, 2.0))

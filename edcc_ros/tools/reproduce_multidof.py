@@ -11,7 +11,7 @@ method (``none``, ``tdpa``, ``edcc_axis``, ``edcc_normal``) it writes into ``--o
   :mod:`edcc_ros.analysis.multidof`.
 
 Usage: ``reproduce_multidof --out DIR [--scenario NAME ...] [--method NAME ...]
-[--no-figures] [--max-damping B] [--stiffness K]``
+[--no-figures] [--max-damping B] [--velocity-threshold V] [--stiffness K]``
 """
 
 from __future__ import annotations
@@ -150,7 +150,8 @@ def table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
 
 def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         figures: bool = True, max_damping: float | None = None,
-        stiffness: float | None = None) -> dict[str, Any]:
+        stiffness: float | None = None,
+        velocity_threshold: float | None = None) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict[str, dict[str, dict[str, Any]]] = {}
     for i, name in enumerate(scenarios):
@@ -158,6 +159,8 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         sc = get_nd_scenario(name)
         if max_damping is not None:
             sc = replace(sc, guards=replace(sc.guards, max_damping=max_damping))
+        if velocity_threshold is not None:
+            sc = replace(sc, guards=replace(sc.guards, velocity_threshold=velocity_threshold))
         if stiffness is not None:
             sc = replace(sc, environment_params={**sc.environment_params,
                                                  'stiffness': stiffness})
@@ -183,17 +186,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--max-damping', type=float, default=None, metavar='N*s/m',
                     help='override the task-space damping cap of every scenario (> 0; '
                     'inf for none): the scan of docs/multidof.md, "Guards"')
+    ap.add_argument('--velocity-threshold', type=float, default=None, metavar='m/s',
+                    help='override the task-space velocity threshold of every scenario '
+                    '(>= 0, finite)')
     ap.add_argument('--stiffness', type=float, default=None, metavar='N/m',
                     help="override every scenario's wall stiffness (>= 0, finite)")
     args = ap.parse_args(argv)
     if args.max_damping is not None and not args.max_damping > 0.0:
         ap.error(f'--max-damping must be > 0, got {args.max_damping!r}')
+    if args.velocity_threshold is not None and not 0.0 <= args.velocity_threshold < float('inf'):
+        ap.error(f'--velocity-threshold must be finite and >= 0, got {args.velocity_threshold!r}')
     if args.stiffness is not None and not 0.0 <= args.stiffness < float('inf'):
         ap.error(f'--stiffness must be finite and >= 0, got {args.stiffness!r}')
     scenarios = args.scenario or list(NDOF_SCENARIOS)
     methods = args.method or list(NDOF_METHODS)
     doc = run(args.out, scenarios, methods, figures=not args.no_figures,
-              max_damping=args.max_damping, stiffness=args.stiffness)
+              max_damping=args.max_damping, stiffness=args.stiffness,
+              velocity_threshold=args.velocity_threshold)
     print(table(doc['scenarios']))
     print(f'\nwrote {args.out}/metrics.json' + ('' if args.no_figures else ' and figures'))
     return 0
