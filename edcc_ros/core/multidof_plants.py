@@ -18,13 +18,13 @@ joint-space inertia* ``I_j`` and viscous joint damping ``b_j``,
 point of the arm is the nonlinear kinematics (``tau = J^T F``, a Cartesian wall that is curved
 in joint space, a joint-space energy), and with constant diagonal inertia every joint is a
 mass-damper integrated *exactly* under the held torque, so no integration error can be
-mistaken for activity of the controller. The Coriolis and configuration-dependent inertia
-terms of a real arm are what a direct-drive arm with a counterweighted, light distal link
-approximately cancels; they do no work on the controller's port anyway (the observer measures
-the work of the applied torque, whatever the plant). The hand acts at the tool through
-``tau_h = J(q)^T F_h`` with ``F_h`` computed from the true state at the start of each sample
-and held over it (a sampled human, bounded: with a 500 N/m hand on a 0.2 kg tool the hand's
-``omega dt`` is 0.05, and its energy error never enters the controller's observer).
+mistaken for activity of the controller. Leaving out the Coriolis and configuration-
+dependent inertia terms of a real arm changes how the arm moves, not how energy is measured:
+the observer counts the work of the applied torques, whatever the plant. The hand acts at
+the tool through ``tau_h = J(q)^T F_h``, with ``F_h`` computed from the true state at the
+start of each sample and held over it (a sampled human, bounded: with a 500 N/m hand on a
+0.2 kg tool the hand's ``omega dt`` is 0.05, and its energy error never enters the
+controller's observer).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The hand is the 1-DOF scenarios' hand (:mod:`edcc_ros.core.scenarios`, ``prolonged``) in task
 space: a spring and damper to a moving set-point. Its set-point (:class:`HandPath`) runs
-through smooth segments, each a line or an arc with a cosine velocity profile (velocity zero at
+through smooth segments, each a line or an arc with a half-sine velocity profile (zero at
 every waypoint, continuous everywhere): approach and press the set-point into the surface,
 hold, slide (or circle) along the surface, hold, release.
 
