@@ -15,6 +15,7 @@ EXECUTABLES = {
     'compose': 'edcc_ros.nodes.compose:main',
     'device_emulator': 'edcc_ros.tools.device_emulator:main',
     'reproduce_paper': 'edcc_ros.tools.reproduce_paper:main',
+    'reproduce_multidof': 'edcc_ros.tools.reproduce_multidof:main',
     'run_experiment': 'edcc_ros.tools.run_experiment:main',
     'bench_loop': 'edcc_ros.tools.bench_loop:main',
     'stability_sweep': 'edcc_ros.tools.stability_sweep:main',

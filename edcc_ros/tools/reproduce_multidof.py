@@ -29,7 +29,7 @@ from edcc_ros.analysis.multidof import nd_metrics, tangent_projector
 from edcc_ros.core.multidof import NDOF_METHODS
 from edcc_ros.core.multidof_scenarios import (get_nd_scenario, NDOF_SCENARIOS, NdTrajectory,
                                               simulate_nd)
-from edcc_ros.tools.plotting import COLORS, format_value
+from edcc_ros.api.plotting import COLORS, format_value
 
 METHOD_COLORS = {'none': COLORS['none'], 'tdpa': COLORS['tdpa'], 'edcc_axis': '#2ca02c',
                  'edcc_normal': COLORS['edcc']}
