@@ -87,20 +87,187 @@ switchable so that the sweep's ``candidate_*`` studies reproduce those numbers.
 
 Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
 controller); the actuator applies ``tau = -f``.
+
+**Adding a method.** Subclass :class:`Method` with a unique ``name`` (and a ``variant`` if it
+is one of several readings of the same method), implement ``reference`` (the reference-energy
+rule) and ``violated`` (the violation rule), and decorate it with :func:`register_method`.
+:class:`Passivator`, the offline loop and the studies find it by ``(name, variant)``; the
+method codes of the state message and the sweep's method labels derive from the registry
+(docs/extending.md).
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 import math
-from typing import Iterable
+from typing import ClassVar, Iterable, TypeVar
 
 from edcc_ros.core.memory import ErrorEnergyMemory
 from edcc_ros.core.observer import EnergyObserver
-from edcc_ros.core.validation import choice, non_negative, positive, positive_or_inf
+from edcc_ros.core.validation import (choice, non_negative, ParameterError, positive,
+                                      positive_or_inf)
 
-METHODS = ('none', 'tdpa', 'edcc')
-VARIANTS = ('dissipative', 'strict', 'passive')
+#: The variant a method without variants is registered under, and the default of every one.
+DEFAULT_VARIANT = 'dissipative'
+
+
+class Method(ABC):
+    """One passivation method: a reference-energy rule and a violation rule.
+
+    The :class:`Passivator` binds both rules once, when the method is chosen, and calls them
+    every sample with the prediction of eq. 8: no lookup by name in the hot path.
+
+    Attributes
+    ----------
+    name : str
+        The ``method`` parameter that selects it.
+    variant : str
+        The ``variant`` parameter that selects it among the methods of the same name;
+        :data:`DEFAULT_VARIANT` for a method with one reading. A method registered only under
+        the default variant serves every variant (the variant then only labels the run).
+    memory_reference : bool
+        Whether ``reference`` is the memory's energy E_mem(e_pred): the device-aware rules
+        then use its slope dE_mem/de (docs/device-aware.md, rule 3).
+    memory_force_at_rest : bool
+        Whether the candidate rule ``memory_force_at_rest`` applies to it.
+    """
+
+    __slots__ = ()
+    name: ClassVar[str]
+    variant: ClassVar[str] = DEFAULT_VARIANT
+    memory_reference: ClassVar[bool] = True
+    memory_force_at_rest: ClassVar[bool] = False
+
+    @abstractmethod
+    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
+        """The reference energy E_ref for the predicted error ``e_pred`` [J].
+
+        ``memory.lookup(e_pred)`` sets ``memory.last_revisit`` (eq. 4), which ``violated``
+        and the published ``revisit`` read; a rule that does not look up leaves it as the
+        last lookup left it.
+        """
+
+    @abstractmethod
+    def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
+        """Whether the predicted energy E_pred ``predicted`` [J] violates the condition
+        against ``reference`` [J]; ``revisit``: whether e_pred is a revisit (eq. 4)."""
+
+
+#: (name, variant) -> method class, in registration order (which gives the method codes).
+REGISTRY: dict[tuple[str, str], type[Method]] = {}
+
+_M = TypeVar('_M', bound=Method)
+
+
+def register_method(cls: type[_M]) -> type[_M]:
+    """Class decorator that makes a passivation method available by ``(name, variant)``."""
+    key = (cls.name, cls.variant)
+    if key in REGISTRY:
+        raise ValueError(f'passivation method {cls.name!r} variant {cls.variant!r} '
+                         'registered twice')
+    REGISTRY[key] = cls
+    return cls
+
+
+def method_names() -> tuple[str, ...]:
+    """Every registered method name, in registration order."""
+    return tuple(dict.fromkeys(name for name, _ in REGISTRY))
+
+
+def variant_names() -> tuple[str, ...]:
+    """Every registered variant, the default first."""
+    return tuple(dict.fromkeys([DEFAULT_VARIANT] + [v for _, v in REGISTRY]))
+
+
+def method_class(method: str, variant: str = DEFAULT_VARIANT) -> type[Method]:
+    """The class that ``method`` and ``variant`` select, with a clear error if none does."""
+    choice('method', method, method_names())
+    choice('variant', variant, variant_names())
+    cls = REGISTRY.get((method, variant)) or REGISTRY.get((method, DEFAULT_VARIANT))
+    if cls is None:
+        raise ParameterError(f'method {method!r} has no variant {variant!r}; expected one of '
+                             f'{", ".join(v for m, v in REGISTRY if m == method)}')
+    return cls
+
+
+@register_method
+class NoPassivation(Method):
+    """``none``: no passivation; the memory's reference is kept for logging only."""
+
+    __slots__ = ()
+    name = 'none'
+
+    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
+        return memory.lookup(e_pred)
+
+    def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
+        return False
+
+
+@register_method
+class Tdpa(Method):
+    """``tdpa``: reference 0 everywhere (Hannaford & Ryu 2002), violated when ``E_pred < 0``."""
+
+    __slots__ = ()
+    name = 'tdpa'
+    memory_reference = False
+
+    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
+        return 0.0
+
+    def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
+        return predicted < 0.0
+
+
+@register_method
+class Edcc(Method):
+    """``edcc``, dissipative: ``E_pred < E_mem(e_pred)`` on a revisit (eqs. 5, 6, 9)."""
+
+    __slots__ = ()
+    name = 'edcc'
+    memory_force_at_rest = True
+
+    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
+        return memory.lookup(e_pred)
+
+    def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
+        return revisit and predicted < reference
+
+
+@register_method
+class EdccStrict(Edcc):
+    """``edcc``, strict: ``E_pred != E_mem(e_pred)`` on a revisit (eq. 7)."""
+
+    __slots__ = ()
+    variant = 'strict'
+    memory_force_at_rest = False
+
+    def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
+        return revisit and predicted != reference
+
+
+@register_method
+class EdccPassive(Edcc):
+    """``edcc``, passive: ``E_pred < max(E_mem(e_pred), 0)``, or ``< 0`` off a revisit
+    (eq. 13)."""
+
+    __slots__ = ()
+    variant = 'passive'
+    memory_force_at_rest = False
+
+    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
+        ref = memory.lookup(e_pred)
+        return max(ref, 0.0) if memory.last_revisit else 0.0
+
+    def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
+        return predicted < reference
+
+
+#: The methods and variants registered here, for parameter choices (:func:`method_names`
+#: and :func:`variant_names` also list those registered later).
+METHODS = method_names()
+VARIANTS = variant_names()
 #: What a device applies over the interval of a sample the controller did not answer.
 UNANSWERED = ('hold', 'zero')
 #: How the motion over the prediction horizon is extrapolated.
@@ -145,12 +312,14 @@ class Passivator:
     ``passivation_count``      samples with f_d != 0
     ``band_count``             violations ignored inside the energy band (rule 3)
     ``bound_count``            samples where f_d was limited by the force bound (rule 4)
+    ``rule``                   the :class:`Method` in effect (its two rules are bound once)
     """
 
     __slots__ = ('dt', 'method', 'variant', 'guards', 'observer', 'memory', 'energy',
                  'reference_energy', 'predicted_energy', 'passivation_force', 'revisit',
                  'velocity_guard_count', 'force_guard_count', 'switch_limit_count',
-                 'passivation_count', 'steps', '_switch_pending', '_mode', 'command_delay',
+                 'passivation_count', 'steps', '_switch_pending', 'rule', '_reference',
+                 '_violated', '_memory_reference', '_rest', 'command_delay',
                  '_in_flight', '_slot', 'unanswered', '_answered', 'max_effort',
                  'prediction', '_x1', '_x2', '_seen', 'acceleration', '_accelerating',
                  'encoder_resolution', 'velocity_cutoff_hz', 'device_rules', '_aware',
@@ -197,7 +366,7 @@ class Passivator:
         self.max_effort = positive_or_inf('max_effort', max_effort)
         self.unanswered = choice('unanswered', unanswered, UNANSWERED)
         if not 0 <= command_delay <= 100:
-            raise ValueError(f'command_delay must be 0..100 samples, got {command_delay!r}')
+            raise ParameterError(f'command_delay must be 0..100 samples, got {command_delay!r}')
         self.command_delay = int(command_delay)
         # Forces sent but not yet acting (a ring buffer: no allocation per sample).
         self._in_flight = [0.0] * self.command_delay
@@ -205,11 +374,18 @@ class Passivator:
         self.guards = guards if guards is not None else Guards()
         self.observer = EnergyObserver()
         self.memory = ErrorEnergyMemory(memory_resolution, memory_capacity)
-        self.method = choice('method', method, METHODS)
-        self.variant = choice('variant', variant, VARIANTS)
-        self._mode = _mode_of(self.method, self.variant)
+        self._bind(method, variant)
         self._switch_pending = False
         self.reset()
+
+    def _bind(self, method: str, variant: str) -> None:
+        """Choose the method's rules once, so that a sample pays two calls, no lookup."""
+        rule = method_class(method, variant)()
+        self.method, self.variant, self.rule = method, variant, rule
+        self._reference = rule.reference
+        self._violated = rule.violated
+        self._memory_reference = rule.memory_reference
+        self._rest = self._rest_force and rule.memory_force_at_rest
 
     def reset(self) -> None:
         """Forget the energy and the memory, and zero every counter."""
@@ -244,11 +420,10 @@ class Passivator:
         On the first sample after a switch, ``f_d`` may differ from the previous sample's by at
         most ``guards.max_force``, so the switch itself never makes a larger force step.
         """
-        method = choice('method', method, METHODS)
-        variant = choice('variant', variant if variant is not None else self.variant, VARIANTS)
+        variant = variant if variant is not None else self.variant
+        method_class(method, variant)
         if (method, variant) != (self.method, self.variant):
-            self.method, self.variant = method, variant
-            self._mode = _mode_of(method, variant)
+            self._bind(method, variant)
             self._switch_pending = True
 
     def set_guards(self, guards: Guards) -> None:
@@ -343,24 +518,11 @@ class Passivator:
         else:
             e_pred = error - power_dt
             e_pred_energy = energy + fc * power_dt
-        mode = self._mode
-        if mode == _TDPA:
-            ref = 0.0
-            violated = e_pred_energy < 0.0
-        else:
-            ref = memory.lookup(e_pred)
-            if mode == _EDCC_PASSIVE:
-                ref = max(ref, 0.0) if memory.last_revisit else 0.0
-                violated = e_pred_energy < ref
-            elif mode == _EDCC_STRICT:
-                violated = memory.last_revisit and e_pred_energy != ref
-            elif mode == _EDCC:
-                violated = memory.last_revisit and e_pred_energy < ref
-            else:
-                violated = False
+        ref = self._reference(memory, e_pred)
+        violated = self._violated(e_pred_energy, ref, memory.last_revisit)
         fd = 0.0
         if violated and self._aware:
-            slope = (memory.slope(e_pred) if mode != _TDPA and memory.last_revisit
+            slope = (memory.slope(e_pred) if self._memory_reference and memory.last_revisit
                      and ref != 0.0 else 0.0)
             fd = self._device_aware_force(ref - e_pred_energy, power_dt, slope, fc, e_pred)
         elif violated:
@@ -376,7 +538,7 @@ class Passivator:
                 elif fd < -cap:
                     fd = -cap
                     self.force_guard_count += 1
-        if (self._rest_force and mode == _EDCC and memory.last_revisit and error < 0.0
+        if (self._rest and memory.last_revisit and error < 0.0
                 and abs(power_dt) < self._dx_quantum * _ULPS):
             # Candidate: the sign of the coming displacement is unknown; the memory's force
             # makes its work match the memory's energy change for either sign.
@@ -465,13 +627,3 @@ class Passivator:
 
 #: A count difference computed in floating point may fall a few ulps short of q.
 _ULPS = 1.0 - 1e-9
-
-_NONE, _TDPA, _EDCC, _EDCC_STRICT, _EDCC_PASSIVE = range(5)
-
-
-def _mode_of(method: str, variant: str) -> int:
-    if method == 'none':
-        return _NONE
-    if method == 'tdpa':
-        return _TDPA
-    return {'dissipative': _EDCC, 'strict': _EDCC_STRICT, 'passive': _EDCC_PASSIVE}[variant]
