@@ -18,18 +18,24 @@ ROS topic) held constant over one sample (zero-order hold) and advance by one sa
 re-exported here for its older callers) adds what a real device puts between the plant and the
 controller: encoder quantization, actuator saturation, the backward-difference velocity
 estimate and the timing of its commands.
+
+**Adding a plant.** Subclass :class:`Plant` with a unique ``kind`` and a ``PARAMETERS`` table
+(name -> (default, description with unit); ``sim_device`` declares them as its parameters),
+take ``dt`` and those parameters (and ``position``) as keyword arguments, implement ``step``
+and ``between``, and decorate it with :func:`register_plant`. Scenarios name it by ``kind``
+(docs/extending.md).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 import math
-from typing import Callable
+from typing import Callable, ClassVar, Mapping, TypeVar
 
 import numpy as np
 
 from edcc_ros.core.device.loop import DeviceLoop, quantize as quantize, saturate as saturate
-from edcc_ros.core.validation import finite, non_negative, positive
+from edcc_ros.core.validation import choice, finite, non_negative, ParameterError, positive
 
 #: A hand set-point trajectory: time [s] -> (position [m or rad], velocity [m/s or rad/s]).
 SetPoint = Callable[[float], tuple[float, float]]
@@ -56,8 +62,21 @@ def expm(matrix: np.ndarray) -> np.ndarray:
 
 
 class Plant(ABC):
-    """A 1-DOF plant: true position and velocity, advanced one sample at a time."""
+    """A 1-DOF plant: true position and velocity, advanced one sample at a time.
 
+    Attributes
+    ----------
+    kind : str
+        The name scenarios and ``sim_device``'s ``plant`` parameter select it by.
+    PARAMETERS : Mapping[str, tuple[float, str]]
+        Its physical parameters: name -> (default, description with unit), all floats.
+    HAND : bool
+        Whether it takes a hand set-point law (``setpoint``).
+    """
+
+    kind: ClassVar[str]
+    PARAMETERS: ClassVar[Mapping[str, tuple[float, str]]]
+    HAND: ClassVar[bool] = False
     position: float
     velocity: float
     time: float
@@ -74,6 +93,43 @@ class Plant(ABC):
         """
 
 
+#: kind -> plant class, in registration order.
+REGISTRY: dict[str, type[Plant]] = {}
+
+_P = TypeVar('_P', bound=Plant)
+
+
+def register_plant(cls: type[_P]) -> type[_P]:
+    """Class decorator that makes a plant available by its ``kind``."""
+    if cls.kind in REGISTRY:
+        raise ValueError(f'plant kind {cls.kind!r} registered twice')
+    REGISTRY[cls.kind] = cls
+    return cls
+
+
+def make_plant(kind: str, dt: float, setpoint: SetPoint | None = None,
+               **params: float) -> Plant:
+    """Build a registered plant by ``kind``, raising a clear error if unknown.
+
+    :param params: its ``PARAMETERS`` (missing ones take their defaults) and ``position``.
+    :param setpoint: the hand's set-point law, for a plant with ``HAND``.
+    """
+    cls = REGISTRY[choice('plant', kind, tuple(REGISTRY))]
+    unknown = set(params) - set(cls.PARAMETERS) - {'position'}
+    if unknown:
+        raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for plant {kind!r}; '
+                             f'expected {sorted(cls.PARAMETERS)} or position')
+    values = {name: default for name, (default, _) in cls.PARAMETERS.items()}
+    values.update(params)
+    factory: Callable[..., Plant] = cls
+    if cls.HAND:
+        return factory(dt, setpoint=setpoint, **values)
+    if setpoint is not None:
+        raise ParameterError(f'plant {kind!r} takes no hand set-point')
+    return factory(dt, **values)
+
+
+@register_plant
 class LinearPlant(Plant):
     """``M q'' = tau + F_h - b q' - k_h (q - r) - b_h (q' - r')``, integrated exactly.
 
@@ -87,6 +143,16 @@ class LinearPlant(Plant):
     :param position: initial position [m or rad]; the device starts at rest.
     """
 
+    kind = 'linear'
+    PARAMETERS = {
+        'mass': (0.1, 'device (+ hand) mass [kg]'),
+        'damping': (0.0, 'physical viscous damping [N·s/m or N·m·s/rad]'),
+        'human_force': (0.0, 'constant human force, +q [N]'),
+        'hand_stiffness': (0.0, 'hand spring to the set-point [N/m]'),
+        'hand_damping': (0.0, 'hand damper [N·s/m]'),
+    }
+    HAND = True
+
     def __init__(self, dt: float, mass: float, damping: float = 0.0, human_force: float = 0.0,
                  hand_stiffness: float = 0.0, hand_damping: float = 0.0,
                  setpoint: SetPoint | None = None, position: float = 0.0,
@@ -98,7 +164,7 @@ class LinearPlant(Plant):
         self.hand_stiffness = non_negative('hand_stiffness', hand_stiffness)
         self.hand_damping = non_negative('hand_damping', hand_damping)
         if (self.hand_stiffness or self.hand_damping) and setpoint is None:
-            raise ValueError('a hand (hand_stiffness or hand_damping > 0) needs a setpoint')
+            raise ParameterError('a hand (hand_stiffness or hand_damping > 0) needs a setpoint')
         self.setpoint = setpoint
         self.position = finite('position', position)
         self.velocity = finite('velocity', velocity)
@@ -140,6 +206,7 @@ class LinearPlant(Plant):
         return p00 * self.position + p01 * self.velocity + g0 * self._input(effort)
 
 
+@register_plant
 class PendulumPlant(Plant):
     """Inverted pendulum lever: ``J q'' = m g l sin(q) - b q' + tau``, RK4 at ``substeps``.
 
@@ -151,6 +218,13 @@ class PendulumPlant(Plant):
     :param position: initial angle [rad]; the lever starts at rest.
     """
 
+    kind = 'pendulum'
+    PARAMETERS = {
+        'inertia': (0.1, 'pendulum inertia [kg·m^2]'),
+        'gravity_torque': (0.0, 'pendulum m g l [N·m]'),
+        'damping': (0.0, 'physical viscous damping [N·s/m or N·m·s/rad]'),
+    }
+
     def __init__(self, dt: float, inertia: float, gravity_torque: float,
                  damping: float = 0.0, position: float = 0.05, substeps: int = 10) -> None:
         self.dt = positive('dt', dt)
@@ -158,7 +232,7 @@ class PendulumPlant(Plant):
         self.gravity_torque = non_negative('gravity_torque', gravity_torque)
         self.damping = non_negative('damping', damping)
         if substeps < 1:
-            raise ValueError(f'substeps must be >= 1, got {substeps!r}')
+            raise ParameterError(f'substeps must be >= 1, got {substeps!r}')
         self.substeps = int(substeps)
         self.position = finite('position', position)
         self.velocity = 0.0
@@ -197,7 +271,7 @@ def encoder_resolution(pulses_per_rev: float, decoding: int = 4,
     """Joint-side resolution [rad] of a motor encoder behind a transmission."""
     positive('pulses_per_rev', pulses_per_rev)
     if decoding not in (1, 2, 4):
-        raise ValueError(f'decoding must be 1, 2 or 4, got {decoding!r}')
+        raise ParameterError(f'decoding must be 1, 2 or 4, got {decoding!r}')
     positive('transmission', transmission)
     return 2.0 * math.pi / (pulses_per_rev * decoding * transmission)
 

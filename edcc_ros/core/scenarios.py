@@ -15,10 +15,11 @@ from typing import Mapping
 from edcc_ros.core.device.loop import DeviceLoop
 from edcc_ros.core.environments import Environment, make_environment
 from edcc_ros.core.passivation import Guards
-from edcc_ros.core.plants import (encoder_resolution, LinearPlant, PendulumPlant, Plant,
-                                  SetPoint)
+from edcc_ros.core.plants import encoder_resolution, make_plant, Plant, REGISTRY, SetPoint
+from edcc_ros.core.validation import ParameterError
 
-PLANTS = ('linear', 'pendulum')
+#: The plant kinds registered with the core (:data:`edcc_ros.core.plants.REGISTRY`).
+PLANTS = tuple(REGISTRY)
 
 
 @dataclass(frozen=True)
@@ -61,12 +62,8 @@ class Scenario:
         return make_environment(self.environment, self.surface, **self.environment_params)
 
     def make_plant(self) -> Plant:
-        if self.plant == 'linear':
-            sp = make_setpoint(self.setpoint, self.setpoint_params) if self.setpoint else None
-            return LinearPlant(self.dt, setpoint=sp, **self.plant_params)
-        if self.plant == 'pendulum':
-            return PendulumPlant(self.dt, **self.plant_params)  # type: ignore[arg-type]
-        raise ValueError(f'unknown plant {self.plant!r}; expected one of {", ".join(PLANTS)}')
+        sp = make_setpoint(self.setpoint, self.setpoint_params) if self.setpoint else None
+        return make_plant(self.plant, self.dt, sp, **self.plant_params)
 
     def make_device(self) -> DeviceLoop:
         """The scenario's device in lockstep (timed commands with its ``command_delay``)."""
@@ -88,7 +85,8 @@ SETPOINTS = {'sine': _sine_setpoint}
 
 def make_setpoint(name: str, params: Mapping[str, float]) -> SetPoint:
     if name not in SETPOINTS:
-        raise ValueError(f'unknown setpoint {name!r}; expected one of {", ".join(SETPOINTS)}')
+        raise ParameterError(f'unknown setpoint {name!r}; expected one of '
+                             f'{", ".join(SETPOINTS)}')
     return SETPOINTS[name](**params)
 
 
@@ -142,5 +140,5 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ValueError(f'unknown scenario {name!r}; expected one of '
+        raise ParameterError(f'unknown scenario {name!r}; expected one of '
                          f'{", ".join(SCENARIOS)}') from None

@@ -39,16 +39,16 @@ from sensor_msgs.msg import JointState
 
 from edcc_ros.core.device.loop import DeviceLoop, LOCKSTEP, NEWEST, StampRing, TIMED
 from edcc_ros.core.device.protocol import TIMED_WINDOW
-from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant
-from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
+from edcc_ros.core.plants import make_plant, REGISTRY as PLANTS
+from edcc_ros.core.scenarios import get_scenario, make_setpoint, SCENARIOS, SETPOINTS
 from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
                                    finite_list, GraphNode, MODES, names_joint, ParameterHelper,
                                    run, sample_qos, set_stamp, stamp_ns)
 from edcc_ros.realtime import freeze_startup_objects
 
-#: Plant parameters of sim_device and the scenario field each defaults from.
-_LINEAR = ('mass', 'damping', 'human_force', 'hand_stiffness', 'hand_damping')
-_PENDULUM = ('inertia', 'gravity_torque')
+#: Every registered plant's parameters (name -> (default, description)), each declared once.
+_PLANT_PARAMETERS = {name: spec for cls in PLANTS.values()
+                     for name, spec in cls.PARAMETERS.items()}
 
 
 class SimDevice(GraphNode):
@@ -128,19 +128,12 @@ class SimDevice(GraphNode):
         d('duration', sc.duration, 'run length [s]; 0 runs until stopped', read_only=True,
           low=0.0, high=1e6)
         d('joint_name', 'joint', 'joint name in joint_states', read_only=True)
-        d('plant', sc.plant, 'plant model', read_only=True, choices=PLANTS)
+        d('plant', sc.plant, 'plant model', read_only=True, choices=tuple(PLANTS))
         d('initial_position', float(pp.get('position', 0.0)), 'start position, at rest '
           '[m or rad]', read_only=True)
-        for name, desc in (('mass', 'device (+ hand) mass [kg]'),
-                           ('damping', 'physical viscous damping [N·s/m or N·m·s/rad]'),
-                           ('human_force', 'constant human force, +q [N]'),
-                           ('hand_stiffness', 'hand spring to the set-point [N/m]'),
-                           ('hand_damping', 'hand damper [N·s/m]'),
-                           ('inertia', 'pendulum inertia [kg·m^2]'),
-                           ('gravity_torque', 'pendulum m g l [N·m]')):
-            default = float(pp.get(name, 0.1 if name in ('mass', 'inertia') else 0.0))
-            d(name, default, desc, read_only=True, low=-1e9 if name == 'human_force' else 0.0,
-              high=1e9)
+        for name, (default, desc) in _PLANT_PARAMETERS.items():
+            d(name, float(pp.get(name, default)), desc, read_only=True,
+              low=-1e9 if name == 'human_force' else 0.0, high=1e9)
         d('hand_setpoint', sc.setpoint, 'hand set-point law (empty: none)', read_only=True,
           choices=('',) + tuple(SETPOINTS))
         for key in ('center', 'amplitude', 'frequency'):
@@ -194,18 +187,14 @@ class SimDevice(GraphNode):
         return self._malformed + self.device.bad
 
     def _make_device(self, v: dict[str, Any]) -> DeviceLoop:
-        plant: Plant
-        if v['plant'] == 'linear':
-            sp = None
-            if v['hand_setpoint']:
-                sp = make_setpoint(v['hand_setpoint'], {
-                    'center': v['setpoint_center'], 'amplitude': v['setpoint_amplitude'],
-                    'frequency': v['setpoint_frequency']})
-            plant = LinearPlant(self.dt, setpoint=sp, position=v['initial_position'],
-                                **{k: v[k] for k in _LINEAR})
-        else:
-            plant = PendulumPlant(self.dt, position=v['initial_position'],
-                                  damping=v['damping'], **{k: v[k] for k in _PENDULUM})
+        kind = PLANTS[v['plant']]
+        sp = None
+        if kind.HAND and v['hand_setpoint']:
+            sp = make_setpoint(v['hand_setpoint'], {
+                'center': v['setpoint_center'], 'amplitude': v['setpoint_amplitude'],
+                'frequency': v['setpoint_frequency']})
+        plant = make_plant(kind.kind, self.dt, sp, position=v['initial_position'],
+                           **{k: v[k] for k in kind.PARAMETERS})
         cap = v['max_effort'] if v['max_effort'] > 0 else math.inf
         delay = v['command_delay']
         timing = LOCKSTEP if self.mode == 'lockstep' else TIMED if delay else NEWEST
