@@ -13,25 +13,46 @@ in lockstep, or with the scenario's ``command_delay`` D as timed commands, f[k] 
 
 The ROS nodes run exactly these calls on exactly these floats, so a lockstep run through the
 graph reproduces :func:`simulate` to rounding.
+
+:func:`closed_loop` is that loop, the only one in the package: :func:`simulate` runs it on a
+scenario, and the studies (:mod:`edcc_ros.analysis.stability`, :mod:`edcc_ros.analysis.stalls`)
+run it on their own device with two hooks: ``answers`` (a host that leaves samples
+unanswered) and ``after_step`` (a per-sample criterion that may end the run). Without hooks a
+sample pays two ``is None`` tests for them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+from typing import Callable
 
 import numpy as np
 
+from edcc_ros.core.device.loop import DeviceLoop
+from edcc_ros.core.environments import Environment
 from edcc_ros.core.passivation import Guards, Passivator
 from edcc_ros.core.scenarios import Scenario
+from edcc_ros.core.validation import ParameterError
+
+#: ``answers(k)``: whether the host answers sample k (False: the device gets no command).
+Answers = Callable[[int], bool]
+#: ``after_step(k, y, f)``: sample k's interval is over (y the encoder position, f the force
+#: commanded, NaN if unanswered); True ends the run after sample k.
+AfterStep = Callable[[int, float, float], bool]
+
+_COLUMNS = ('time', 'position', 'true_position', 'true_velocity', 'velocity', 'fc', 'force',
+            'applied_force', 'passivation_force', 'energy', 'reference_energy')
 
 
 @dataclass
 class Trajectory:
     """Per-sample records of one run (arrays of length ``steps``), SI units.
 
-    ``force`` is the controller force f[k] commanded (resisting, +q pushes back), and
-    ``applied_force`` the force actually applied after saturation (= -effort applied).
+    ``force`` is the controller force f[k] commanded (resisting, +q pushes back; NaN, as
+    ``fc``, for a sample the host did not answer), and ``applied_force`` the force actually
+    applied over [k, k+1] after saturation (= -effort applied). ``true_position`` and
+    ``true_velocity`` are the plant's state at sample k, before the encoder.
     ``fine_position``/``fine_force`` sample the continuous motion within each sample for the
     stiffness profile (filled only when ``fine`` > 0 was requested).
     """
@@ -45,6 +66,7 @@ class Trajectory:
     time: np.ndarray
     position: np.ndarray
     true_position: np.ndarray
+    true_velocity: np.ndarray
     velocity: np.ndarray
     fc: np.ndarray
     force: np.ndarray
@@ -73,46 +95,73 @@ def simulate(scenario: Scenario, method: str, variant: str = 'dissipative',
 
     :param fine: if > 0, also record the true position at ``fine`` points inside every sample.
     """
-    if fine < 0:
-        raise ValueError(f'fine must be >= 0, got {fine!r}')
-    n = scenario.steps
-    env = scenario.make_environment()
-    device = scenario.make_device()
-    plant = device.plant
     # The controller knows the device's transport delay and predicts across it.
     pas = Passivator(scenario.dt, method, variant,
                      guards if guards is not None else scenario.guards,
                      memory_resolution=scenario.resolution,
                      command_delay=scenario.command_delay)
-    cols = {name: np.zeros(n) for name in (
-        'time', 'position', 'true_position', 'velocity', 'fc', 'force', 'applied_force',
-        'passivation_force', 'energy', 'reference_energy')}
+    return closed_loop(scenario.make_device(), scenario.make_environment(), pas, scenario.steps,
+                       divergence_limit=scenario.divergence_limit, fine=fine,
+                       scenario=scenario.name, unit=scenario.unit)
+
+
+def closed_loop(device: DeviceLoop, environment: Environment, passivator: Passivator,
+                steps: int, *, divergence_limit: float = math.inf, fine: int = 0,
+                answers: Answers | None = None, after_step: AfterStep | None = None,
+                scenario: str = '', unit: str = 'm') -> Trajectory:
+    """The closed loop (module docstring) for ``steps`` samples, recorded per sample.
+
+    Before each sample the run stops, flagged ``diverged``, if the plant's position is not
+    finite or ``|position| > divergence_limit``.
+
+    :param fine: if > 0, also record the true position at ``fine`` points inside every sample.
+    :param answers: if given, the host answers sample k only where ``answers(k)``: the
+        passivation still observes it (eq. 1), and the device gets no command for it.
+    :param after_step: if given, called after every sample; True ends the run there.
+    :param scenario: the name the trajectory carries; ``unit`` its position unit.
+    """
+    if fine < 0:
+        raise ParameterError(f'fine must be >= 0, got {fine!r}')
+    n = steps
+    env, pas, plant = environment, passivator, device.plant
+    dt = device.dt
+    cols = {name: np.zeros(n) for name in _COLUMNS}
     revisit = np.zeros(n, dtype=bool)
     fine_pos = np.zeros(n * fine)
     fine_force = np.zeros(n * fine)
     fractions = [j / fine for j in range(fine)]
     surface = env.surface
-    limit = scenario.divergence_limit
+    limit = divergence_limit
     applied_prev = 0.0
     diverged = False
-    steps = n
+    fc = f = math.nan
     for k in range(n):
         true_q = plant.position
         if not (math.isfinite(true_q) and abs(true_q) <= limit):
-            diverged, steps = True, k
+            diverged, n = True, k
             break
+        true_v = plant.velocity
         y, v = device.read()
-        fc = env.force(y, v)
-        f = pas.step(y, v, surface, fc, applied_prev)
-        if fine:
-            held = device.due(-f)
-            for j, frac in enumerate(fractions):
-                fine_pos[k * fine + j] = plant.between(held, frac)
-            fine_force[k * fine:(k + 1) * fine] = -held
-        applied_prev = -device.write(-f)
-        cols['time'][k] = k * scenario.dt
+        pas.observe(y, applied_prev)
+        answered = answers is None or answers(k)
+        if answered:
+            fc = env.force(y, v)
+            f = pas.control(y, v, surface, fc)
+            if fine:
+                held = device.due(-f)
+                for j, frac in enumerate(fractions):
+                    fine_pos[k * fine + j] = plant.between(held, frac)
+                fine_force[k * fine:(k + 1) * fine] = -held
+        else:
+            fc = f = math.nan
+        device.tick()
+        if answered:
+            device.answer(-f)
+        applied_prev = -device.step()
+        cols['time'][k] = k * dt
         cols['position'][k] = y
         cols['true_position'][k] = true_q
+        cols['true_velocity'][k] = true_v
         cols['velocity'][k] = v
         cols['fc'][k] = fc
         cols['force'][k] = f
@@ -121,10 +170,13 @@ def simulate(scenario: Scenario, method: str, variant: str = 'dissipative',
         cols['energy'][k] = pas.energy
         cols['reference_energy'][k] = pas.reference_energy
         revisit[k] = pas.revisit
-    trimmed = {name: col[:steps] for name, col in cols.items()}
+        if after_step is not None and after_step(k, y, f):
+            n = k + 1
+            break
+    trimmed = {name: col[:n] for name, col in cols.items()}
     return Trajectory(
-        scenario=scenario.name, method=method, variant=variant, dt=scenario.dt,
-        surface=surface, unit=scenario.unit, revisit=revisit[:steps], diverged=diverged,
+        scenario=scenario, method=pas.method, variant=pas.variant, dt=dt,
+        surface=surface, unit=unit, revisit=revisit[:n], diverged=diverged,
         counters={
             'velocity_guard': pas.velocity_guard_count,
             'force_guard': pas.force_guard_count,
@@ -132,5 +184,5 @@ def simulate(scenario: Scenario, method: str, variant: str = 'dissipative',
             'saturation': device.saturation_count,
         },
         memory_entries=pas.memory.entries,
-        fine_position=fine_pos[:steps * fine], fine_force=fine_force[:steps * fine],
+        fine_position=fine_pos[:n * fine], fine_force=fine_force[:n * fine],
         **trimmed)

@@ -106,6 +106,7 @@ from edcc_ros.core.environments import make_environment
 from edcc_ros.core.metrics import first_contact_span, symmetry
 from edcc_ros.core.passivation import CANDIDATE_RULES, DEVICE_RULES, Guards, Passivator
 from edcc_ros.core.plants import encoder_resolution, LinearPlant, SimulatedDevice
+from edcc_ros.core.simulation import closed_loop
 from edcc_ros.core.validation import finite, non_negative, positive, positive_or_inf
 
 #: Method labels of the sweep -> (Passivator method, variant). The ``_blind`` methods are
@@ -406,35 +407,24 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
     s0 = half_m * v0 * v0 + half_kh * (q0 - r) ** 2
     rel, floor = p.energy_tolerance, 0.5 * stiffness * resolution ** 2 + p.energy_floor
     limit = p.divergence_limit
-    qs = np.empty(n + 1)
-    vs = np.empty(n + 1)
-    applied = np.zeros(n)
-    fds = np.zeros(n)
     e_c = 0.0
     e_scale = 0.0
     min_margin = math.inf
     worst = -math.inf
     energy_ok, diverged = True, False
-    applied_prev = 0.0
-    steps = n
-    q, v = q0, v0
-    for k in range(n):
-        qs[k], vs[k] = q, v
-        y, vel = device.read()
-        fc = env.force(y, vel)
-        f = pas.step(y, vel, s, fc, applied_prev)
-        applied_prev = -device.write(-f)
-        applied[k] = applied_prev
-        fds[k] = pas.passivation_force
+    q = q0
+
+    def criterion(k: int, y: float, f: float) -> bool:
+        """Divergence and the energy test after sample k (module docstring); True stops."""
+        nonlocal q, e_c, e_scale, w_h, r_now, min_margin, worst, violating, energy_ok, diverged
         if trace is not None:
             trace.append((k, q - s, y - s, f, pas.passivation_force, pas.energy,
                           pas.predicted_energy, pas.reference_energy, e_c))
         q_next, v = plant.position, plant.velocity
         if not (math.isfinite(q_next) and math.isfinite(v) and abs(q_next - s) <= limit):
-            diverged, steps = True, k + 1
-            qs[k + 1], vs[k + 1] = q_next, v
-            break
-        e_c += applied_prev * (q_next - q)
+            diverged = True
+            return True
+        e_c += -device.applied * (q_next - q)
         if sliding:
             # The human's work through the moving set-point, exact at the samples: its
             # damper term over the sample (r' is held, as the plant holds it), and the jump
@@ -459,15 +449,18 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
                 worst = -absorbed
             violating = violating + 1 if margin < 0.0 else 0
             if violating > grace or (violating and k == last):
-                energy_ok, steps = False, k + 1
-                qs[k + 1], vs[k + 1] = q, v
-                break
+                energy_ok = False
+                return True
         else:
             violating = 0
-    else:
-        qs[n], vs[n] = q, v
-    qs, vs = qs[:steps + 1], vs[:steps + 1]
-    applied, fds = applied[:steps], fds[:steps]
+        return False
+
+    run = closed_loop(device, env, pas, n, after_step=criterion)
+    steps = run.steps
+    # The true states at the samples, and after the last one.
+    qs = np.append(run.true_position, plant.position)
+    vs = np.append(run.true_velocity, plant.velocity)
+    applied, fds = run.applied_force, run.passivation_force
 
     pen = qs[:steps] - s
     c, ex = first_contact_span(pen)

@@ -1,6 +1,7 @@
 """The real-time loop offline: a device with timed commands and a host that stalls.
 
-:func:`simulate_stalls` is :func:`edcc_ros.core.simulation.simulate` with the timing of the
+:func:`simulate_stalls` runs the offline closed loop
+(:func:`edcc_ros.core.simulation.closed_loop`) with the timing of the
 ``device_driver`` graph (docs/device-driver.md, "Timed commands"), on the device loop every
 device runs (:class:`edcc_ros.core.device.loop.DeviceLoop`, timed): the answer to sample k
 acts over exactly [k+D, k+D+1]; while the host stalls it answers nothing, and the device
@@ -22,6 +23,8 @@ import numpy as np
 from edcc_ros.core.device.loop import DeviceLoop
 from edcc_ros.core.passivation import Passivator
 from edcc_ros.core.scenarios import Scenario
+from edcc_ros.core.simulation import closed_loop
+from edcc_ros.core.validation import ParameterError
 
 
 @dataclass(frozen=True)
@@ -48,14 +51,13 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
     :param encoder_resolution: passed to the passivation (docs/device-aware.md); 0 = blind.
     """
     if delay < 1:
-        raise ValueError(f'delay must be >= 1 sample (timed commands), got {delay!r}')
+        raise ParameterError(f'delay must be >= 1 sample (timed commands), got {delay!r}')
     if not 0.0 <= stall_probability < 1.0:
-        raise ValueError(f'stall_probability must be in [0, 1), got {stall_probability!r}')
+        raise ParameterError(f'stall_probability must be in [0, 1), got {stall_probability!r}')
     lo, hi = stall_length
     if not 1 <= lo <= hi:
-        raise ValueError(f'stall_length must be 1 <= min <= max, got {stall_length!r}')
+        raise ParameterError(f'stall_length must be 1 <= min <= max, got {stall_length!r}')
     rng = random.Random(seed)
-    env = scenario.make_environment()
     device = DeviceLoop(scenario.make_plant(), scenario.dt, scenario.resolution,
                         scenario.max_effort, scenario.velocity_cutoff_hz, command_delay=delay)
     limit = scenario.max_effort
@@ -63,26 +65,22 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
                      memory_resolution=scenario.resolution, command_delay=delay,
                      unanswered='zero', max_effort=limit if knows_limit else math.inf,
                      prediction=prediction, encoder_resolution=encoder_resolution)
-    x = np.zeros(steps)
-    work = np.zeros(steps)
-    applied_prev = 0.0
     stall = 0
     unanswered = 0
-    surface = env.surface
-    for k in range(steps):
-        device.tick()
-        y, v = device.read()
-        x[k] = y
-        pas.observe(y, applied_prev)
+
+    def answers(k: int) -> bool:
+        nonlocal stall, unanswered
         if stall == 0 and rng.random() < stall_probability:
             stall = rng.randint(lo, hi)
         if stall:
             stall -= 1
             unanswered += 1
-        else:
-            device.answer(-pas.control(y, v, surface, env.force(y, v)))
-        applied_prev = -device.step()
-        work[k] = applied_prev
+            return False
+        return True
+
+    tr = closed_loop(device, scenario.make_environment(), pas, steps, answers=answers,
+                     scenario=scenario.name, unit=scenario.unit)
+    x, work, surface = tr.position, tr.applied_force, tr.surface
     energy = np.zeros(steps)
     energy[1:] = np.cumsum(work[:-1] * np.diff(x))
     inside = x > surface
