@@ -6,7 +6,7 @@ on the same recorded inputs, alternating in one process; best of ``--repeat``.
     .venv/bin/python test/bench_passivator.py --repeat 7
 
 The inputs are the 2000 samples a device-aware EDCC saw in the sweep's default protocol at
-3 kN/m, approach 0.05 m/s (edcc_ros.core.stability), timed in process CPU time. Compare the
+3 kN/m, approach 0.05 m/s (edcc_ros.analysis.stability), timed in process CPU time. Compare the
 ratios, not the times: the machine is shared (docs/device-aware.md, "Cost").
 """
 
@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import edcc_ros.core.stability as stability  # noqa: E402
+import edcc_ros.analysis.stability as stability  # noqa: E402
 from edcc_ros.core.passivation import Guards, Passivator  # noqa: E402
 import reference_passivation  # noqa: E402
 

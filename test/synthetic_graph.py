@@ -38,7 +38,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
-from edcc_ros.core.records import METHOD_CODES, STATE_FIELDS, VARIANT_CODES
+from edcc_ros.analysis.records import METHOD_CODES, STATE_FIELDS, VARIANT_CODES
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.simulation import simulate, Trajectory
 

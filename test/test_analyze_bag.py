@@ -14,7 +14,7 @@ import pytest
 from recording_helpers import (graph_report, NS, reap, start_graph, start_recorder,
                                StatusProbe, stop)
 from synthetic_graph import messages
-from edcc_ros.core.records import build_record
+from edcc_ros.analysis.records import build_record
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.simulation import simulate
 from edcc_ros.tools.analyze_bag import read_bag

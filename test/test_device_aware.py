@@ -7,11 +7,11 @@ import random
 import numpy as np
 import pytest
 
+from edcc_ros.analysis.stability import KNOWLEDGE, make_passivator, Protocol, run_case
 from edcc_ros.core.filters import VelocityEstimator
 from edcc_ros.core.passivation import CANDIDATE_RULES, DEVICE_RULES, Guards, Passivator
 from edcc_ros.core.plants import quantize
 from edcc_ros.core.scenarios import SCENARIOS
-from edcc_ros.core.stability import KNOWLEDGE, make_passivator, Protocol, run_case
 import reference_passivation
 
 DT = 1e-3
@@ -283,7 +283,7 @@ def test_stalling_host_with_device_aware_passivation_stays_within_the_emulator_b
     stalls (3 % of samples start a stall of 1-6 samples, zero force meanwhile). Over 10 seeds,
     every exit of the device-aware EDCC above -F q (d + 1)(d + 4) = -5.5 mJ, the bound the
     emulator test asserts."""
-    from edcc_ros.core.stalls import simulate_stalls
+    from edcc_ros.analysis.stalls import simulate_stalls
     sc = SCENARIOS['pendulum']
     worst = {}
     for q in (0.0, sc.resolution):

@@ -330,7 +330,7 @@ def test_end_to_end_pendulum_with_edcc_at_1_khz_for_3_s(tmp_path, procs, ros):
     For scale: a contact stores up to 28 mJ; with held instead of timed commands exits
     reached -0.5 to -34 mJ here, and with timed commands but the paper's prediction, -100 mJ.
     """
-    from edcc_ros.core.records import build_record
+    from edcc_ros.analysis.records import build_record
     from edcc_ros.graph import (HARDWARE_COMMAND_DELAY, scenario_parameters, use_hardware,
                                 write_params_file)
     from edcc_ros.nodes.common import OBSERVER_QOS, stamp_ns

@@ -167,7 +167,7 @@ def test_non_finite_input_raises_instead_of_returning_nan(args):
 def test_a_delay_aware_prediction_restores_passivity_across_a_transport_delay():
     # One sample of transport delay (any real-time loop has one) makes the paper's one-step
     # prediction late; predicting across the delay keeps every wall exit passive.
-    from edcc_ros.core.metrics import first_contact_span
+    from edcc_ros.analysis.metrics import first_contact_span
     from edcc_ros.core.simulation import simulate
     sc = get_scenario('pendulum').with_(command_delay=1)
     worst = {}

@@ -28,8 +28,8 @@ import pytest
 from sensor_msgs.msg import JointState
 import yaml
 
+from edcc_ros.analysis.records import STATE_FIELDS
 from edcc_ros.core.passivation import METHODS
-from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.graph import default_parameters, load_graph, scenario_parameters, write_params_file
 from edcc_ros.nodes.common import OBSERVER_QOS

@@ -21,7 +21,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
 from graph_helpers import ROOT, RosClient
-from edcc_ros.core.records import METHOD_CODES, RunRecord
+from edcc_ros.analysis.records import METHOD_CODES, RunRecord
 from edcc_ros.tools.analyze_bag import read_bag
 from edcc_ros.tools.run_experiment import EXIT_INTERRUPTED
 

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from edcc_ros.core.stability import (colgate_stiffness_limit, Effects, evaluate_point,
-                                     largest_stable_stiffness, Protocol, run_case,
-                                     TRACE_COLUMNS)
+from edcc_ros.analysis.stability import (colgate_stiffness_limit, Effects, evaluate_point,
+                                         largest_stable_stiffness, Protocol, run_case,
+                                         TRACE_COLUMNS)
 from edcc_ros.tools.stability_sweep import main, METHODS
 
 #: The paper's idealised set-up: no device effects, no hand, a constant 1 N push.

@@ -1,7 +1,7 @@
 """Passivity on a timed-command device behind a host that stalls (the core's offline model)."""
 
+from edcc_ros.analysis.stalls import simulate_stalls
 from edcc_ros.core.scenarios import get_scenario
-from edcc_ros.core.stalls import simulate_stalls
 import pytest
 
 

@@ -131,11 +131,15 @@ class Method(ABC):
         then use its slope dE_mem/de (docs/device-aware.md, rule 3).
     memory_force_at_rest : bool
         Whether the candidate rule ``memory_force_at_rest`` applies to it.
+    passivates : bool
+        False for a method that never acts (``none``): studies then run no device-blind
+        copy of it.
     """
 
     __slots__ = ()
     name: ClassVar[str]
     variant: ClassVar[str] = DEFAULT_VARIANT
+    passivates: ClassVar[bool] = True
     memory_reference: ClassVar[bool] = True
     memory_force_at_rest: ClassVar[bool] = False
 
@@ -197,6 +201,7 @@ class NoPassivation(Method):
 
     __slots__ = ()
     name = 'none'
+    passivates = False
 
     def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
         return memory.lookup(e_pred)

@@ -141,4 +141,4 @@ def get_scenario(name: str) -> Scenario:
         return SCENARIOS[name]
     except KeyError:
         raise ParameterError(f'unknown scenario {name!r}; expected one of '
-                         f'{", ".join(SCENARIOS)}') from None
+                             f'{", ".join(SCENARIOS)}') from None

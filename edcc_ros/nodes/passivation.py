@@ -20,9 +20,9 @@ from typing import Any
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from edcc_ros.analysis.records import STATE_FIELDS
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
                                       VARIANTS)
-from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.validation import non_negative
 from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
                                    observer_qos, ParameterHelper, run, sample_qos,

@@ -5,7 +5,7 @@ Usage: ``analyze_bag BAG [BAG ...] --out DIR [--namespace NS] [--no-figures]``
 Each BAG is a rosbag2 directory (mcap or sqlite3), or the directory of a split recording
 (``NAME/NAME_0``, ``NAME/NAME_1``, ... are read as one run). Only ``rosbags`` reads them.
 From each bag, ``joint_states`` and ``passivation/state`` are aligned by stamp with
-:func:`edcc_ros.core.records.build_record`, the one reduction the live runner uses too, and
+:func:`edcc_ros.analysis.records.build_record`, the one reduction the live runner uses too, and
 ``metrics.json`` is ``RunRecord.metrics(surface)``, so a bag's metrics are its run's.
 
 - surface: ``position`` of the first ``environment/effort`` message (x*), else the recorded
@@ -38,9 +38,9 @@ from rosbags.rosbag2 import Reader
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_typestore, Stores
 
-from edcc_ros.core.metrics import first_contact_span
-from edcc_ros.core.records import build_record, METHOD_CODES, RunRecord, STATE_FIELDS
-from edcc_ros.core.records import VARIANT_CODES
+from edcc_ros.analysis.metrics import first_contact_span
+from edcc_ros.analysis.records import build_record, METHOD_CODES, RunRecord, STATE_FIELDS
+from edcc_ros.analysis.records import VARIANT_CODES
 from edcc_ros.core.scenarios import SCENARIOS
 from edcc_ros.tools.plotting import Curve, overview_and_timeline
 from edcc_ros.tools.reproduce_paper import table

@@ -248,7 +248,7 @@ def message_costs(n: int) -> dict[str, Any]:
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
 
-    from edcc_ros.core.records import STATE_FIELDS
+    from edcc_ros.analysis.records import STATE_FIELDS
 
     sample = JointState(name=['joint'], position=[0.1], velocity=[0.2], effort=[0.3])
     state = JointState(name=list(STATE_FIELDS), position=[0.0] * len(STATE_FIELDS))

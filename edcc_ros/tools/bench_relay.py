@@ -22,7 +22,7 @@ from typing import Any
 
 from sensor_msgs.msg import JointState
 
-from edcc_ros.core.records import STATE_FIELDS
+from edcc_ros.analysis.records import STATE_FIELDS
 from edcc_ros.nodes.common import GraphNode, LOCKSTEP_QOS, REALTIME_QOS, run, stamp_ns
 
 ROLES = ('dev', 'env', 'pas')

@@ -15,7 +15,7 @@ import sys
 import time
 from typing import Any, Sequence
 
-from edcc_ros.core.metrics import compute_metrics, first_contact_span
+from edcc_ros.analysis.metrics import compute_metrics, first_contact_span
 from edcc_ros.core.scenarios import get_scenario, PAPER_SCENARIOS
 from edcc_ros.core.simulation import simulate, Trajectory
 from edcc_ros.tools.plotting import Curve, figure, format_value, overview_and_timeline

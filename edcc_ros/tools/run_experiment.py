@@ -30,7 +30,7 @@ import threading
 import time
 from typing import Any, Callable, Sequence
 
-from edcc_ros.core.records import build_record
+from edcc_ros.analysis.records import build_record
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
                             scenario_parameters, use_hardware, use_timed_commands,

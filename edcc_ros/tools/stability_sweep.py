@@ -2,7 +2,7 @@
 
 Usage: ``stability_sweep --out DIR [--quick] [--workers N]``
 
-Runs :func:`edcc_ros.core.stability.evaluate_point` over a grid of virtual stiffness K
+Runs :func:`edcc_ros.analysis.stability.evaluate_point` over a grid of virtual stiffness K
 (log-spaced, N/m) and virtual damping B (N·s/m, negative values make the wall active) for
 every method, on all cores, and writes
 
@@ -33,9 +33,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from edcc_ros.core.stability import (CANDIDATES, EFFECTS, Effects, evaluate_point, KNOWLEDGE,
-                                     largest_stable_stiffness, METHOD_VARIANTS, Protocol,
-                                     run_case, TRACE_COLUMNS)
+from edcc_ros.analysis.stability import (CANDIDATES, EFFECTS, Effects, evaluate_point,
+                                         KNOWLEDGE, largest_stable_stiffness, METHOD_VARIANTS,
+                                         Protocol, run_case, TRACE_COLUMNS)
 from edcc_ros.tools.plotting import format_value
 
 METHODS = tuple(METHOD_VARIANTS)

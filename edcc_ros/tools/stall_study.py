@@ -2,7 +2,7 @@
 
 Usage: ``stall_study --out DIR [--seeds 30] [--scenario pendulum] [--delay 2]``
 
-Runs :func:`edcc_ros.core.stalls.simulate_stalls` for EDCC and TDPA under several stall
+Runs :func:`edcc_ros.analysis.stalls.simulate_stalls` for EDCC and TDPA under several stall
 patterns, for three passivation set-ups: timed commands only (``command_delay`` and
 ``unanswered: zero``), plus the actuator limit (``max_effort``), plus the acceleration
 prediction (what ``edcc_ros.graph.use_hardware`` configures). Writes ``DIR/stalls.json``
@@ -21,8 +21,8 @@ import sys
 import time
 from typing import Any, Sequence
 
+from edcc_ros.analysis.stalls import simulate_stalls
 from edcc_ros.core.scenarios import get_scenario, SCENARIOS
-from edcc_ros.core.stalls import simulate_stalls
 from edcc_ros.tools.plotting import format_value
 
 #: (label, knows_limit, prediction)

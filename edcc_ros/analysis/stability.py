@@ -89,7 +89,7 @@ Transparency figures (per case; a grid point reports the worst case)
   the ideal continuous wall ``K p + B dp/dt`` at the true state; ``rms_force_error_rel``
   divides it by the RMS ideal force there.
 * ``peak_passivation_force_n``: ``max |f_d|``.
-* ``symmetry_index``: :func:`edcc_ros.core.metrics.symmetry` of the first contact of an
+* ``symmetry_index``: :func:`edcc_ros.analysis.metrics.symmetry` of the first contact of an
   approach case (true penetration, applied force): RMS of release minus press force at the
   same penetration over the RMS press force; 0 is perfectly symmetric.
 """
@@ -102,25 +102,33 @@ from typing import Any
 
 import numpy as np
 
+from edcc_ros.analysis.metrics import first_contact_span, symmetry
 from edcc_ros.core.environments import make_environment
-from edcc_ros.core.metrics import first_contact_span, symmetry
-from edcc_ros.core.passivation import CANDIDATE_RULES, DEVICE_RULES, Guards, Passivator
+from edcc_ros.core.passivation import (CANDIDATE_RULES, DEFAULT_VARIANT, DEVICE_RULES, Guards,
+                                      Passivator, REGISTRY)
 from edcc_ros.core.plants import encoder_resolution, LinearPlant, SimulatedDevice
 from edcc_ros.core.simulation import closed_loop
-from edcc_ros.core.validation import finite, non_negative, positive, positive_or_inf
+from edcc_ros.core.validation import (finite, non_negative, ParameterError, positive,
+                                      positive_or_inf)
 
-#: Method labels of the sweep -> (Passivator method, variant). The ``_blind`` methods are
-#: the device-blind controller (the paper's, told only the memory resolution); the others
-#: are told what :attr:`Protocol.knowledge` lists about the device (docs/device-aware.md).
-METHOD_VARIANTS: dict[str, tuple[str, str]] = {
-    'none': ('none', 'dissipative'),
-    'tdpa': ('tdpa', 'dissipative'),
-    'edcc': ('edcc', 'dissipative'),
-    'edcc_strict': ('edcc', 'strict'),
-    'edcc_passive': ('edcc', 'passive'),
-    'tdpa_blind': ('tdpa', 'dissipative'),
-    'edcc_blind': ('edcc', 'dissipative'),
-}
+
+def method_variants() -> dict[str, tuple[str, str]]:
+    """Method labels of a sweep -> (Passivator method, variant), from the method registry.
+
+    Every registered method is told what :attr:`Protocol.knowledge` lists about the device
+    (docs/device-aware.md), labelled by its name (``name_variant`` for a variant other than
+    the default). Every method that ``passivates``, in its default variant, also runs as
+    ``name_blind``: the device-blind controller, the paper's, told only the memory resolution.
+    """
+    labels = {(name if variant == DEFAULT_VARIANT else f'{name}_{variant}'): (name, variant)
+              for name, variant in REGISTRY}
+    labels.update({f'{name}_blind': (name, variant) for (name, variant), cls in REGISTRY.items()
+                   if variant == DEFAULT_VARIANT and cls.passivates})
+    return labels
+
+
+#: :func:`method_variants` of the methods registered when this module was imported.
+METHOD_VARIANTS: dict[str, tuple[str, str]] = method_variants()
 
 #: What a device-aware controller can be told: the transport delay and the saturation (the
 #: prediction spans them) and the device rules of :data:`DEVICE_RULES`.
@@ -209,24 +217,24 @@ class Protocol:
         positive('slide_frequency', self.slide_frequency)
         for item in self.knowledge:
             if item not in KNOWLEDGE + CANDIDATES:
-                raise ValueError(f'unknown knowledge {item!r}; expected some of '
-                                 f'{", ".join(KNOWLEDGE + CANDIDATES)}')
+                raise ParameterError(f'unknown knowledge {item!r}; expected some of '
+                                     f'{", ".join(KNOWLEDGE + CANDIDATES)}')
         finite('human_force', self.human_force)
         if self.energy_grace_samples < 0:
-            raise ValueError('energy_grace_samples must be >= 0, got '
-                             f'{self.energy_grace_samples!r}')
+            raise ParameterError('energy_grace_samples must be >= 0, got '
+                                 f'{self.energy_grace_samples!r}')
         if self.delay_samples < 0:
-            raise ValueError(f'delay_samples must be >= 0, got {self.delay_samples!r}')
+            raise ParameterError(f'delay_samples must be >= 0, got {self.delay_samples!r}')
         if not self.approach_velocities or any(v < 0 or not math.isfinite(v)
                                                for v in self.approach_velocities):
-            raise ValueError('approach_velocities must be finite, >= 0 and not empty, got '
-                             f'{self.approach_velocities!r}')
+            raise ParameterError('approach_velocities must be finite, >= 0 and not empty, '
+                                 f'got {self.approach_velocities!r}')
         if not 0.0 < self.window <= 0.5:
-            raise ValueError(f'window must be in (0, 0.5], got {self.window!r}')
+            raise ParameterError(f'window must be in (0, 0.5], got {self.window!r}')
         if not 0.0 < self.decay_ratio <= 1.0:
-            raise ValueError(f'decay_ratio must be in (0, 1], got {self.decay_ratio!r}')
+            raise ParameterError(f'decay_ratio must be in (0, 1], got {self.decay_ratio!r}')
         if self.effects.hand and self.hand_stiffness <= 0.0:
-            raise ValueError('the hand model needs hand_stiffness > 0')
+            raise ParameterError('the hand model needs hand_stiffness > 0')
 
     def with_(self, **changes: Any) -> 'Protocol':
         """A copy with some fields replaced."""
@@ -325,7 +333,7 @@ def make_passivator(protocol: Protocol, method: str) -> Passivator:
     memory resolution) or told what ``protocol.knowledge`` lists about the effects that are on.
     """
     p, fx = protocol, protocol.effects
-    base, variant = METHOD_VARIANTS[method]
+    base, variant = method_variants()[method]
     guards = Guards(p.velocity_threshold, p.passivation_cap)
     if method.endswith('_blind'):
         return Passivator(p.dt, base, variant, guards, memory_resolution=p.resolution)
@@ -353,16 +361,17 @@ def run_case(protocol: Protocol, stiffness: float, damping: float, method: str,
 
     :param stiffness: virtual stiffness K [N/m].
     :param damping: virtual damping B [N·s/m]; negative makes the wall active.
-    :param method: a key of :data:`METHOD_VARIANTS`.
+    :param method: a key of :func:`method_variants`.
     :param approach_velocity: [m/s]; 0 starts in resting contact.
     :param trace: if given, one row per sample is appended (:data:`TRACE_COLUMNS`): the true
         and the encoder's penetration, the force f[k] and f_d[k], the observed energy E[k],
         its prediction (eq. 8) and its reference, and the true wall energy E*[k] (the
         applied force's work along the true path up to k).
     """
-    if method not in METHOD_VARIANTS:
-        raise ValueError(f'unknown method {method!r}; expected one of '
-                         f'{", ".join(METHOD_VARIANTS)}')
+    labels = method_variants()
+    if method not in labels:
+        raise ParameterError(f'unknown method {method!r}; expected one of '
+                             f'{", ".join(labels)}')
     non_negative('stiffness', stiffness)
     finite('damping', damping)
     non_negative('approach_velocity', approach_velocity)

@@ -2,7 +2,7 @@
 
 The live runner (``run_experiment``) and the bag analyzer (``analyze_bag``) both reduce the
 published streams to the same :class:`RunRecord`, and compute ``metrics.json`` from it with
-:func:`edcc_ros.core.metrics.compute_metrics`, so a run's own metrics and its bag's agree.
+:func:`edcc_ros.analysis.metrics.compute_metrics`, so a run's own metrics and its bag's agree.
 
 Streams (docs/interfaces.md): ``joint_states`` gives (stamp, position, velocity, effort
 applied over the previous interval); ``passivation/state`` gives (stamp, named values).
@@ -17,7 +17,9 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from edcc_ros.core.metrics import compute_metrics
+from edcc_ros.analysis.metrics import compute_metrics
+from edcc_ros.core.passivation import METHODS, VARIANTS
+from edcc_ros.core.validation import ParameterError
 
 #: The names of ``passivation/state``, in order.
 STATE_FIELDS = ('energy', 'reference_energy', 'predicted_energy', 'passivation_force', 'force',
@@ -25,8 +27,10 @@ STATE_FIELDS = ('energy', 'reference_energy', 'predicted_energy', 'passivation_f
                 'switch_limit_count', 'passivation_count', 'method', 'variant',
                 'memory_entries', 'sample_period')
 STATE_INDEX = {name: i for i, name in enumerate(STATE_FIELDS)}
-METHOD_CODES = ('none', 'tdpa', 'edcc')
-VARIANT_CODES = ('dissipative', 'strict', 'passive')
+#: The ``method`` and ``variant`` codes of ``passivation/state``: indices into the method
+#: registry's names (:data:`edcc_ros.core.passivation.METHODS` and ``VARIANTS``).
+METHOD_CODES = METHODS
+VARIANT_CODES = VARIANTS
 
 
 @dataclass
@@ -74,7 +78,7 @@ class RunRecord:
                    {k: z[f'state_{k}'] for k in STATE_FIELDS})
 
     def metrics(self, surface: float, divergence_limit: float = 1.0) -> dict[str, Any]:
-        """metrics.json entry of this run (see :mod:`edcc_ros.core.metrics`)."""
+        """metrics.json entry of this run (see :mod:`edcc_ros.analysis.metrics`)."""
         pos = self.position
         diverged = bool(pos.size and (not np.all(np.isfinite(pos))
                                       or float(np.max(np.abs(pos))) > divergence_limit))
@@ -100,8 +104,8 @@ def build_record(joint_states: Iterable[tuple[int, float, float, float]],
     st: dict[int, Sequence[float]] = {}
     for stamp, values in states:
         if len(values) != len(STATE_FIELDS):
-            raise ValueError(f'state message at {stamp} has {len(values)} values, '
-                             f'expected {len(STATE_FIELDS)}')
+            raise ParameterError(f'state message at {stamp} has {len(values)} values, '
+                                 f'expected {len(STATE_FIELDS)}')
         st.setdefault(stamp, values)
     common = sorted(set(js) & set(st))
     n = len(common)
