@@ -2,64 +2,8 @@
 before the device-aware rules (commit 5669074). The bit-identity test compares the package's
 controller at encoder_resolution = 0 with this one; do not edit it to make that test pass.
 
-EDCC, TDPA and no passivation, as one predictive controller (paper Section II).
-
-Each sample the controller
-
-1. observes the energy absorbed so far, exactly (eq. 1), from the force actually applied;
-2. records the energy at the current error if the error is new (eq. 3);
-3. predicts error and energy one step ahead at constant velocity (eq. 8):
-   ``e_pred = e + de/dt * dt`` and ``E_pred = E + f_c * v * dt``;
-4. compares ``E_pred`` with a reference energy and, where the condition is violated, adds the
-   adaptive damping force ``f_d = -(E_pred - E_ref) / (v * dt)`` (eq. 10), so that
-   ``f = f_c + f_d``.
-
-The methods differ only in the reference and in when it applies:
-
-=================  ===========================================  ================================
-method / variant   reference ``E_ref``                           violated when
-=================  ===========================================  ================================
-``none``           (memory, for logging only)                    never
-``tdpa``           0 everywhere (Hannaford & Ryu 2002)           ``E_pred < 0``
-``edcc``           ``E_mem(e_pred)`` (eq. 5), on revisits only   dissipative: ``E_pred < E_ref``
-                                                                 (eq. 6/9); strict:
-                                                                 ``E_pred != E_ref`` (eq. 7)
-``edcc`` passive   ``max(E_mem(e_pred), 0)``, or 0 if no revisit  ``E_pred < E_ref`` (eq. 13)
-=================  ===========================================  ================================
-
-The observer and the memory run whatever the method is, so the energy bookkeeping is one
-continuous physical record of the interaction and a method switch at run time starts from a
-memory that already covers the whole history (see :meth:`Passivator.set_method`).
-
-Guards (CONVENTIONS.md): eq. 10 divides by ``v * dt``. Below ``velocity_threshold`` no
-damping is applied (the predicted energy change is tiny there anyway), and ``|f_d|`` is capped
-at ``max_force``. Each guard counts how often it engaged.
-
-Transport delay (an extension; the paper assumes none): with ``command_delay = d`` samples,
-the force computed at k acts over [k+d, k+d+1], and the d forces already sent act first. The
-prediction then runs d+1 samples ahead at constant velocity: ``e_pred = e + (d+1) de/dt dt``
-and ``E_pred = E + (f[k-d] + ... + f[k-1] + f_c) v dt``, and f_d is sized, as in eq. 10, for
-the one sample it acts on. ``d = 0`` is exactly the paper's eq. 8. A sample that is observed
-but not answered (a real-time node fell behind) still occupies its slot: with
-``unanswered='zero'`` the device applies zero over its interval (``device_driver`` with timed
-commands), with ``'hold'`` the previous force (a device that holds the newest command).
-
-Acceleration in the prediction (an extension): with ``prediction='acceleration'`` the d+1
-intervals ahead are predicted at constant acceleration, ``a`` being the second difference of
-the last three observed positions: interval j (0 = [k, k+1]) moves ``dt (v + a dt (j+1))``,
-and f_d is sized for the displacement of the one it acts on. Across two samples of delay into
-a stiff wall the velocity changes by a large fraction within the horizon, and a constant-
-velocity prediction then under-estimates the energy the wall returns. ``'velocity'`` (the
-default) is eq. 8.
-
-Actuator saturation (an extension): with ``max_effort`` finite, the controller predicts with
-the forces the actuator can apply. ``f_c`` is clipped to ``±max_effort`` before eq. 8, and
-``f`` (returned, and kept in the delay line) after eq. 10. Otherwise a saturated force in
-flight counts as absorbing more energy than it will, and the next forces may return energy
-the wall never took. ``inf`` (the default) is the paper's controller.
-
-Sign convention: ``f`` is the force resisting the device (``f * v`` is power into the
-controller); the actuator applies ``tau = -f``.
+Behaviour frozen, prose not: the docstring of edcc_ros/core/passivation.py describes it (less
+the device-aware rules and the method registry), and only formatting changed since that commit.
 """
 
 from __future__ import annotations
@@ -152,10 +96,8 @@ class Passivator:
         self.predicted_energy = 0.0
         self.passivation_force = 0.0
         self.revisit = False
-        self.velocity_guard_count = 0
-        self.force_guard_count = 0
-        self.switch_limit_count = 0
-        self.passivation_count = 0
+        self.velocity_guard_count = self.force_guard_count = 0
+        self.switch_limit_count = self.passivation_count = 0
         self.steps = 0
         self._switch_pending = False
         for i in range(self.command_delay):

@@ -23,7 +23,6 @@ from edcc_ros.core.simulation import simulate
 class Margin(Method):
     """``margin``: EDCC that lets the energy fall at most ``MARGIN`` below the memory's."""
 
-    __slots__ = ()
     name = 'margin'
     MARGIN = 0.01  # [J]
 

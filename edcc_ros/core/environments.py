@@ -9,8 +9,8 @@ walls on the wrong side, so we read "e > 0" there as "penetration > 0" (CONVENTI
 device back out, in -q); the actuator applies ``tau = -f``.
 
 **Adding an environment.** Subclass :class:`Environment`, give it a unique ``kind`` and a
-``PARAMETERS`` table (name -> (default, description with unit)), implement ``law`` and
-``potential``, and decorate it with :func:`register`. Nodes, scenarios and the sweep find it
+``PARAMETERS`` table (name -> (default, description with unit)), declare each parameter as a
+float attribute, implement ``law`` and ``potential``, and decorate it with :func:`register`. Nodes, scenarios and the sweep find it
 by ``kind``; its parameters become ROS parameters of the ``virtual_environment`` node.
 """
 
@@ -20,7 +20,7 @@ from abc import ABC, abstractmethod
 import math
 from typing import ClassVar, Mapping, TypeVar
 
-from edcc_ros.core.validation import finite, non_negative
+from edcc_ros.core.validation import finite, non_negative, ParameterError, positive
 
 REGISTRY: dict[str, type['Environment']] = {}
 
@@ -36,18 +36,32 @@ def register(cls: type[_E]) -> type[_E]:
 
 
 class Environment(ABC):
-    """A wall at ``surface`` with a penetration law."""
+    """A wall at ``surface`` with a penetration law.
+
+    Attributes
+    ----------
+    kind : str
+        The name nodes, scenarios and the sweep select it by.
+    PARAMETERS : Mapping[str, tuple[float, str]]
+        name -> (default, description with unit); all values are floats, copied into the
+        attribute of the same name (no dictionary lookup per sample).
+    SIGNED : tuple[str, ...]
+        Parameters that may be negative; every other one must be >= 0.
+    POSITIVE : tuple[str, ...]
+        Parameters that must be > 0.
+    """
 
     kind: ClassVar[str]
-    #: name -> (default, description with unit); all values are floats.
     PARAMETERS: ClassVar[Mapping[str, tuple[float, str]]]
+    SIGNED: ClassVar[tuple[str, ...]] = ()
+    POSITIVE: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, surface: float = 0.1, **params: float) -> None:
         self.surface = finite('surface', surface)
         unknown = set(params) - set(self.PARAMETERS)
         if unknown:
-            raise ValueError(f'unknown parameter(s) {sorted(unknown)} for environment '
-                             f'{self.kind!r}; expected {sorted(self.PARAMETERS)}')
+            raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for environment '
+                                 f'{self.kind!r}; expected {sorted(self.PARAMETERS)}')
         values = {name: default for name, (default, _) in self.PARAMETERS.items()}
         values.update(params)
         self.params: dict[str, float] = {}
@@ -57,19 +71,23 @@ class Environment(ABC):
         self.configure(self.params)
 
     def validate(self, params: Mapping[str, float]) -> None:
-        """Raise ValueError naming a bad value; default: none may be negative."""
+        """Raise ParameterError naming a bad value (``SIGNED`` and ``POSITIVE``)."""
         for name, value in params.items():
-            non_negative(f'{self.kind}.{name}', value)
+            if name in self.POSITIVE:
+                positive(f'{self.kind}.{name}', value)
+            elif name not in self.SIGNED:
+                non_negative(f'{self.kind}.{name}', value)
 
-    @abstractmethod
     def configure(self, params: Mapping[str, float]) -> None:
         """Copy validated parameters into attributes (no dictionary lookups per sample)."""
+        for name, value in params.items():
+            setattr(self, name, value)
 
     def update(self, **params: float) -> None:
         """Change parameters at run time; all or nothing, the old values stay on error."""
         unknown = set(params) - set(self.PARAMETERS)
         if unknown:
-            raise ValueError(f'unknown parameter(s) {sorted(unknown)} for {self.kind!r}')
+            raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for {self.kind!r}')
         merged = dict(self.params)
         for name, value in params.items():
             merged[name] = finite(f'{self.kind}.{name}', value)
@@ -90,7 +108,14 @@ class Environment(ABC):
 
     @abstractmethod
     def potential(self, penetration: float) -> float:
-        """Energy stored by the conservative part of the law at ``penetration`` [J]."""
+        """Energy stored by the conservative part of the law at ``penetration`` > 0 [J]."""
+
+    def stored_energy(self, position: float) -> float:
+        """:meth:`potential` at ``position`` [m or rad]; zero outside the wall."""
+        p = position - self.surface
+        if p <= 0.0:
+            return 0.0
+        return self.potential(p)
 
 
 @register
@@ -102,21 +127,16 @@ class SpringDamperWall(Environment):
         'stiffness': (18000.0, 'wall stiffness K [N/m or N·m/rad]'),
         'damping': (0.0, 'wall damping B [N·s/m or N·m·s/rad]'),
     }
-
-    def configure(self, params: Mapping[str, float]) -> None:
-        self.stiffness = params['stiffness']
-        self.damping = params['damping']
-
-    def validate(self, params: Mapping[str, float]) -> None:
-        # Damping may be negative on purpose: it makes the wall active (stability studies).
-        non_negative('spring_damper.stiffness', params['stiffness'])
+    # Damping may be negative on purpose: it makes the wall active (stability studies).
+    SIGNED = ('damping',)
+    stiffness: float
+    damping: float
 
     def law(self, penetration: float, rate: float) -> float:
         return self.stiffness * penetration + self.damping * rate
 
     def potential(self, penetration: float) -> float:
-        p = max(penetration, 0.0)
-        return 0.5 * self.stiffness * p * p
+        return 0.5 * self.stiffness * penetration * penetration
 
 
 @register
@@ -125,16 +145,13 @@ class CubicWall(Environment):
 
     kind = 'cubic'
     PARAMETERS = {'coefficient': (80000.0, 'cubic coefficient c [N/m^3]')}
-
-    def configure(self, params: Mapping[str, float]) -> None:
-        self.coefficient = params['coefficient']
+    coefficient: float
 
     def law(self, penetration: float, rate: float) -> float:
         return self.coefficient * penetration * penetration * penetration
 
     def potential(self, penetration: float) -> float:
-        p = max(penetration, 0.0)
-        return 0.25 * self.coefficient * p ** 4
+        return 0.25 * self.coefficient * penetration ** 4
 
 
 @register
@@ -150,22 +167,15 @@ class SinusoidWall(Environment):
         'gain': (800.0, 'gain a [N/m]'),
         'wavenumber': (200.0, 'spatial frequency w [1/m]'),
     }
-
-    def configure(self, params: Mapping[str, float]) -> None:
-        self.gain = params['gain']
-        self.wavenumber = params['wavenumber']
-
-    def validate(self, params: Mapping[str, float]) -> None:
-        non_negative('sinusoid.gain', params['gain'])
-        if params['wavenumber'] <= 0.0:
-            raise ValueError(f'sinusoid.wavenumber must be > 0, got {params["wavenumber"]!r}')
+    POSITIVE = ('wavenumber',)
+    gain: float
+    wavenumber: float
 
     def law(self, penetration: float, rate: float) -> float:
         return self.gain * penetration * math.sin(self.wavenumber * penetration)
 
     def potential(self, penetration: float) -> float:
-        p = max(penetration, 0.0)
-        w = self.wavenumber
+        w, p = self.wavenumber, penetration
         return self.gain * (math.sin(w * p) / (w * w) - p * math.cos(w * p) / w)
 
 
@@ -174,7 +184,7 @@ def make_environment(kind: str, surface: float = 0.1, **params: float) -> Enviro
     try:
         cls = REGISTRY[kind]
     except KeyError:
-        raise ValueError(f'unknown environment {kind!r}; expected one of '
-                         f'{", ".join(sorted(REGISTRY))}') from None
+        raise ParameterError(f'unknown environment {kind!r}; expected one of '
+                             f'{", ".join(sorted(REGISTRY))}') from None
     return cls(surface, **params)
 

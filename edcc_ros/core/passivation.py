@@ -143,14 +143,15 @@ class Method(ABC):
     memory_reference: ClassVar[bool] = True
     memory_force_at_rest: ClassVar[bool] = False
 
-    @abstractmethod
     def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
-        """The reference energy E_ref for the predicted error ``e_pred`` [J].
+        """The reference energy E_ref for the predicted error ``e_pred`` [J]; by default the
+        memory's, E_mem(e_pred) (eq. 5).
 
         ``memory.lookup(e_pred)`` sets ``memory.last_revisit`` (eq. 4), which ``violated``
         and the published ``revisit`` read; a rule that does not look up leaves it as the
         last lookup left it.
         """
+        return memory.lookup(e_pred)
 
     @abstractmethod
     def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
@@ -199,12 +200,8 @@ def method_class(method: str, variant: str = DEFAULT_VARIANT) -> type[Method]:
 class NoPassivation(Method):
     """``none``: no passivation; the memory's reference is kept for logging only."""
 
-    __slots__ = ()
     name = 'none'
     passivates = False
-
-    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
-        return memory.lookup(e_pred)
 
     def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
         return False
@@ -214,7 +211,6 @@ class NoPassivation(Method):
 class Tdpa(Method):
     """``tdpa``: reference 0 everywhere (Hannaford & Ryu 2002), violated when ``E_pred < 0``."""
 
-    __slots__ = ()
     name = 'tdpa'
     memory_reference = False
 
@@ -229,12 +225,8 @@ class Tdpa(Method):
 class Edcc(Method):
     """``edcc``, dissipative: ``E_pred < E_mem(e_pred)`` on a revisit (eqs. 5, 6, 9)."""
 
-    __slots__ = ()
     name = 'edcc'
     memory_force_at_rest = True
-
-    def reference(self, memory: ErrorEnergyMemory, e_pred: float) -> float:
-        return memory.lookup(e_pred)
 
     def violated(self, predicted: float, reference: float, revisit: bool) -> bool:
         return revisit and predicted < reference
@@ -244,7 +236,6 @@ class Edcc(Method):
 class EdccStrict(Edcc):
     """``edcc``, strict: ``E_pred != E_mem(e_pred)`` on a revisit (eq. 7)."""
 
-    __slots__ = ()
     variant = 'strict'
     memory_force_at_rest = False
 
@@ -257,7 +248,6 @@ class EdccPassive(Edcc):
     """``edcc``, passive: ``E_pred < max(E_mem(e_pred), 0)``, or ``< 0`` off a revisit
     (eq. 13)."""
 
-    __slots__ = ()
     variant = 'passive'
     memory_force_at_rest = False
 
@@ -401,12 +391,8 @@ class Passivator:
         self.predicted_energy = 0.0
         self.passivation_force = 0.0
         self.revisit = False
-        self.velocity_guard_count = 0
-        self.force_guard_count = 0
-        self.switch_limit_count = 0
-        self.passivation_count = 0
-        self.band_count = 0
-        self.bound_count = 0
+        self.velocity_guard_count = self.force_guard_count = self.switch_limit_count = 0
+        self.passivation_count = self.band_count = self.bound_count = 0
         self._y = self._y_prev = math.nan
         self.steps = 0
         self._switch_pending = False
