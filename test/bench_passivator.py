@@ -28,12 +28,20 @@ import reference_passivation  # noqa: E402
 def record_inputs(protocol: stability.Protocol) -> list[tuple[float, ...]]:
     inputs: list[tuple[float, ...]] = []
 
+    observed: list[float] = []
+
     class Recording(Passivator):
+        # The closed loop calls observe, then control: one step's arguments between them.
         __slots__ = ()
 
-        def step(self, *args: float) -> float:
-            inputs.append(args)
-            return super().step(*args)
+        def observe(self, position: float, applied_force_prev: float) -> float:
+            observed[:] = [applied_force_prev]
+            return super().observe(position, applied_force_prev)
+
+        def control(self, position: float, velocity: float, surface: float,
+                    fc: float) -> float:
+            inputs.append((position, velocity, surface, fc, observed[0]))
+            return super().control(position, velocity, surface, fc)
     original = stability.Passivator
     stability.Passivator = Recording  # type: ignore[misc]
     try:
