@@ -105,7 +105,7 @@ import numpy as np
 from edcc_ros.analysis.metrics import first_contact_span, symmetry
 from edcc_ros.core.environments import make_environment
 from edcc_ros.core.passivation import (CANDIDATE_RULES, DEFAULT_VARIANT, DEVICE_RULES, Guards,
-                                      Passivator, REGISTRY)
+                                       Passivator, REGISTRY)
 from edcc_ros.core.plants import encoder_resolution, LinearPlant, SimulatedDevice
 from edcc_ros.core.simulation import closed_loop
 from edcc_ros.core.validation import (finite, non_negative, ParameterError, positive,

@@ -10,8 +10,9 @@ device back out, in -q); the actuator applies ``tau = -f``.
 
 **Adding an environment.** Subclass :class:`Environment`, give it a unique ``kind`` and a
 ``PARAMETERS`` table (name -> (default, description with unit)), declare each parameter as a
-float attribute, implement ``law`` and ``potential``, and decorate it with :func:`register`. Nodes, scenarios and the sweep find it
-by ``kind``; its parameters become ROS parameters of the ``virtual_environment`` node.
+float attribute, implement ``law`` and ``potential``, and decorate it with :func:`register`.
+Nodes, scenarios and the sweep find it by ``kind``; its parameters become ROS parameters of
+the ``virtual_environment`` node (docs/extending.md).
 """
 
 from __future__ import annotations
@@ -187,4 +188,3 @@ def make_environment(kind: str, surface: float = 0.1, **params: float) -> Enviro
         raise ParameterError(f'unknown environment {kind!r}; expected one of '
                              f'{", ".join(sorted(REGISTRY))}') from None
     return cls(surface, **params)
-
