@@ -125,8 +125,11 @@ def closed_loop(device: DeviceLoop, environment: Environment, passivator: Passiv
     n = steps
     env, pas, plant = environment, passivator, device.plant
     dt = device.dt
-    cols = {name: np.zeros(n) for name in _COLUMNS}
-    revisit = np.zeros(n, dtype=bool)
+    # One list per column (a list item is cheaper to set than an array's), arrays at the end.
+    cols: list[list[float]] = [[0.0] * n for _ in _COLUMNS]
+    (times, positions, true_positions, true_velocities, velocities, fcs, forces, applied,
+     passivation_forces, energies, references) = cols
+    revisit = [False] * n
     fine_pos = np.zeros(n * fine)
     fine_force = np.zeros(n * fine)
     fractions = [j / fine for j in range(fine)]
@@ -158,25 +161,25 @@ def closed_loop(device: DeviceLoop, environment: Environment, passivator: Passiv
         if answered:
             device.answer(-f)
         applied_prev = -device.step()
-        cols['time'][k] = k * dt
-        cols['position'][k] = y
-        cols['true_position'][k] = true_q
-        cols['true_velocity'][k] = true_v
-        cols['velocity'][k] = v
-        cols['fc'][k] = fc
-        cols['force'][k] = f
-        cols['applied_force'][k] = applied_prev
-        cols['passivation_force'][k] = pas.passivation_force
-        cols['energy'][k] = pas.energy
-        cols['reference_energy'][k] = pas.reference_energy
+        times[k] = k * dt
+        positions[k] = y
+        true_positions[k] = true_q
+        true_velocities[k] = true_v
+        velocities[k] = v
+        fcs[k] = fc
+        forces[k] = f
+        applied[k] = applied_prev
+        passivation_forces[k] = pas.passivation_force
+        energies[k] = pas.energy
+        references[k] = pas.reference_energy
         revisit[k] = pas.revisit
         if after_step is not None and after_step(k, y, f):
             n = k + 1
             break
-    trimmed = {name: col[:n] for name, col in cols.items()}
+    trimmed = {name: np.array(col[:n], dtype=float) for name, col in zip(_COLUMNS, cols)}
     return Trajectory(
         scenario=scenario, method=pas.method, variant=pas.variant, dt=dt,
-        surface=surface, unit=unit, revisit=revisit[:n], diverged=diverged,
+        surface=surface, unit=unit, revisit=np.array(revisit[:n], dtype=bool), diverged=diverged,
         counters={
             'velocity_guard': pas.velocity_guard_count,
             'force_guard': pas.force_guard_count,
