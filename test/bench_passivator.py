@@ -6,7 +6,7 @@ on the same recorded inputs, alternating in one process; best of ``--repeat``.
     .venv/bin/python test/bench_passivator.py --repeat 7
 
 The inputs are the 2000 samples a device-aware EDCC saw in the sweep's default protocol at
-3 kN/m, approach 0.05 m/s (edcc_ros.core.stability), timed in process CPU time. Compare the
+3 kN/m, approach 0.05 m/s (edcc_ros.analysis.stability), timed in process CPU time. Compare the
 ratios, not the times: the machine is shared (docs/device-aware.md, "Cost").
 """
 
@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import edcc_ros.core.stability as stability  # noqa: E402
+import edcc_ros.analysis.stability as stability  # noqa: E402
 from edcc_ros.core.passivation import Guards, Passivator  # noqa: E402
 import reference_passivation  # noqa: E402
 
@@ -28,12 +28,20 @@ import reference_passivation  # noqa: E402
 def record_inputs(protocol: stability.Protocol) -> list[tuple[float, ...]]:
     inputs: list[tuple[float, ...]] = []
 
+    observed: list[float] = []
+
     class Recording(Passivator):
+        # The closed loop calls observe, then control: one step's arguments between them.
         __slots__ = ()
 
-        def step(self, *args: float) -> float:
-            inputs.append(args)
-            return super().step(*args)
+        def observe(self, position: float, applied_force_prev: float) -> float:
+            observed[:] = [applied_force_prev]
+            return super().observe(position, applied_force_prev)
+
+        def control(self, position: float, velocity: float, surface: float,
+                    fc: float) -> float:
+            inputs.append((position, velocity, surface, fc, observed[0]))
+            return super().control(position, velocity, surface, fc)
     original = stability.Passivator
     stability.Passivator = Recording  # type: ignore[misc]
     try:

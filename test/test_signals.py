@@ -21,7 +21,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
 from graph_helpers import ROOT, RosClient
-from edcc_ros.core.records import METHOD_CODES, RunRecord
+from edcc_ros.analysis.records import METHOD_CODES, RunRecord
 from edcc_ros.api.bags import read_bag
 from edcc_ros.api.experiment import EXIT_INTERRUPTED
 

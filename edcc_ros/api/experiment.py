@@ -32,7 +32,7 @@ import time
 from typing import Any, Callable, Sequence
 
 from edcc_ros.api.experiment_args import check_groups, HARDWARE_GROUP
-from edcc_ros.core.records import build_record
+from edcc_ros.analysis.records import build_record
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.runtime.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,

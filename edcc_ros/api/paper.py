@@ -13,7 +13,7 @@ import sys
 from typing import Any, Sequence
 
 from edcc_ros.api.plotting import Curve, figure, overview_and_timeline
-from edcc_ros.core.metrics import compute_metrics, first_contact_span
+from edcc_ros.analysis.metrics import compute_metrics, first_contact_span
 from edcc_ros.core.scenarios import get_scenario, PAPER_SCENARIOS
 from edcc_ros.core.simulation import simulate, Trajectory
 
