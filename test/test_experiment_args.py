@@ -54,7 +54,7 @@ def test_groups_are_placed_as_given_and_the_rest_alone(tmp_path):
                                                        ['virtual_environment']]
 
 
-# The README's table of bad arguments (run_experiment): every row, and the word the
+# The table of bad arguments in docs/running.md (run_experiment): every row, and the word the
 # one-line error must name.
 BAD = [
     (['--param', 'recorder:storage=mcap'], 'unknown node'),

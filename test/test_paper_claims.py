@@ -1,7 +1,7 @@
-"""The paper's Section III claims (CONVENTIONS.md table), as numbers from our own runs.
+"""The paper's Section III claims (docs/paper.md, the claims table), as numbers from our own runs.
 
 Each assertion states the direction the paper reports. Where our faithful implementation
-does not reproduce a claim, the test asserts what we do observe and the README says why.
+does not reproduce a claim, the test asserts what we do observe and docs/paper.md says why.
 """
 
 import json
@@ -33,7 +33,7 @@ def test_wall_18k_tdpa_energy_is_negative_for_one_sample(metrics):
 def test_wall_18k_edcc_energy_stays_non_negative_to_within_the_prediction_error(metrics):
     edcc, tdpa = metrics['wall_18k']['edcc'], metrics['wall_18k']['tdpa']
     # Not exactly >= 0: at the exit sample the wall's last push breaks eq. 8's constant-velocity
-    # prediction by 0.04 % of the absorbed energy (README, "Reproduction").
+    # prediction by 0.04 % of the absorbed energy (docs/paper.md, "Where it does not reproduce").
     assert edcc['first_contact_min_energy_j'] > -1e-3 * edcc['max_energy_j']
     assert abs(edcc['first_contact_min_energy_j']) < 0.01 * abs(tdpa['first_contact_min_energy_j'])
 

@@ -3,7 +3,7 @@
 Every environment here is a one-sided wall that occupies ``q > surface``. Its law is a
 function of the penetration ``p = q - surface`` (and its rate), and it is zero outside the
 wall. The paper writes eq. 14 with ``e = x* - x`` and "e > 0"; read literally that puts the
-walls on the wrong side, so we read "e > 0" there as "penetration > 0" (CONVENTIONS.md).
+walls on the wrong side, so we read "e > 0" there as "penetration > 0" (docs/conventions.md).
 
 ``force`` returns the force with which the wall resists the device (positive pushes the
 device back out, in -q); the actuator applies ``tau = -f``.

@@ -9,7 +9,7 @@ in joint space. The Jacobian ``J(q) = dx/dq`` (m x n) connects them:
 * efforts: a task-space force ``F`` is applied through the joint efforts ``tau = J(q)^T F``,
   which does the same power, ``tau . dq/dt = F . dx/dt`` (the principle of virtual work).
 
-The sign convention of the package carries over unchanged (CONVENTIONS.md): a force ``f``
+The sign convention of the package carries over unchanged (docs/conventions.md): a force ``f``
 *resisting* the device in task space maps to the resisting joint force ``J^T f`` and the
 actuators apply ``-J^T f``.
 

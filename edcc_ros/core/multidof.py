@@ -4,7 +4,7 @@ Notation as the paper (Section II) and :mod:`edcc_ros.core.passivation`, in join
 ``n`` joints: ``q[k]`` the sampled joint coordinates, ``qd[k]`` their velocity estimate,
 ``f_c[k]`` the environment's joint force (``J^T`` of its task-space force), ``f[k]`` the
 output. ``f`` *resists* the device: ``f . qd`` is the power into the controller and the
-actuators apply ``tau = -f`` (CONVENTIONS.md, unchanged in N DOF). docs/multidof.md derives
+actuators apply ``tau = -f`` (docs/conventions.md, unchanged in N DOF). docs/multidof.md derives
 everything below.
 
 **Observer** (eq. 1 in joint space): ``E[k] = E[k-1] + f[k-1] . (q[k] - q[k-1])`` with the

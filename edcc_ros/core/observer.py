@@ -1,6 +1,6 @@
 """Exact energy observer of a sampled controller (paper eq. 1).
 
-Sign convention (CONVENTIONS.md): ``f`` is the force with which the controller resists the
+Sign convention (docs/conventions.md): ``f`` is the force with which the controller resists the
 device, so ``f * dx`` is the work done *on* the controller and the observed energy is the
 energy the controller has absorbed. ``E >= 0`` means the interaction has been passive so far.
 """

@@ -27,7 +27,7 @@ The observer and the memory run whatever the method is, so the energy bookkeepin
 continuous physical record of the interaction and a method switch at run time starts from a
 memory that already covers the whole history (see :meth:`Passivator.set_method`).
 
-Guards (CONVENTIONS.md): eq. 10 divides by ``v * dt``. Below ``velocity_threshold`` no
+Guards (docs/conventions.md): eq. 10 divides by ``v * dt``. Below ``velocity_threshold`` no
 damping is applied (the predicted energy change is tiny there anyway), and ``|f_d|`` is capped
 at ``max_force``. Each guard counts how often it engaged.
 

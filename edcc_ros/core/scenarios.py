@@ -3,7 +3,7 @@
 A :class:`Scenario` is plain data (names and floats), so the same description configures the
 offline simulation, the ROS nodes (as parameters) and the reports. Section III does not say
 where the device starts; starting at rest at x = 0 m, 0.1 m before the wall, reproduces the
-penetration depths it reports (CONVENTIONS.md).
+penetration depths it reports (docs/conventions.md).
 """
 
 from __future__ import annotations
