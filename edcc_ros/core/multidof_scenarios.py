@@ -17,8 +17,8 @@ The closed loop :func:`simulate_nd` runs the 1-DOF loop's one-sample order
 
 The stiff settings are the paper's (docs/conventions.md, Section III set-up): 1 kHz, an
 18 kN/m wall, a 0.1 kg device (plus 0.1 kg of hand); the hand damps 2 N·s/m, far less than the
-``K dt / 2 = 9 N·s/m`` a sampled 18 kN/m spring needs to stay passive, so without passivation the pressed
-contact is unstable.
+``K dt / 2 = 9 N·s/m`` a sampled 18 kN/m spring needs to stay passive, so without passivation
+the pressed contact is unstable.
 """
 
 from __future__ import annotations
