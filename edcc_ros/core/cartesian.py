@@ -10,8 +10,8 @@ spring-damper law along its normal,
 
 and the environment's force is ``f = sum_i f_i``. As everywhere in the package
 (docs/conventions.md), ``f`` is the force *resisting* the device, ``f . dx/dt`` the power into
-the controller; the device applies ``-f`` (in joint space ``-J^T f``). With one axis and ``n = +1`` a plane is
-exactly the 1-DOF ``spring_damper`` wall, ``p = q - surface``.
+the controller; the device applies ``-f`` (in joint space ``-J^T f``). With one axis and
+``n = +1`` a plane is exactly the 1-DOF ``spring_damper`` wall, ``p = q - surface``.
 
 :meth:`CartesianEnvironment.evaluate` writes the force and the contact geometry the
 passivation needs (each face's penetration, normal and normal force) into a preallocated
