@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--scenario', default='wall_800')
     ap.add_argument('--method', default='edcc')
     ap.add_argument('--variant', default='dissipative')
-    ap.add_argument('--steps', type=int, default=0, help='0: the scenario\'s own length')
+    ap.add_argument('--steps', type=int, default=0, help="0: the scenario's own length")
     ap.add_argument('--rate', type=float, default=0.0, help='samples per second; 0: flat out')
     ap.add_argument('--qos', choices=tuple(QOS), default='reliable')
     ap.add_argument('--subscribers', type=int, default=1)

@@ -1,4 +1,4 @@
-"""bench_loop --smoke writes every field of issues 5 and 11, each finite (figures are not checked)."""
+"""bench_loop --smoke writes every field of issues 5 and 11, each finite (figures unchecked)."""
 
 import json
 import math

@@ -383,4 +383,3 @@ def test_command_delay_needs_a_backend_with_timed_commands():
         DriverCore(Untimed(), JointConversion(), DriverConfig(command_delay=1))
     with pytest.raises(ValueError, match='command_delay'):
         DriverConfig(command_delay=9)
-

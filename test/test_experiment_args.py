@@ -49,7 +49,7 @@ def test_groups_are_placed_as_given_and_the_rest_alone(tmp_path):
     graph = load_graph(hardware=True)
     groups = process_groups(graph, ['passivation,device_driver'])
     assert [[s.name for s in g] for g in groups] == [['passivation', 'device_driver'],
-                                                       ['virtual_environment']]
+                                                     ['virtual_environment']]
 
 
 # The README's table of bad arguments (run_experiment): every row, and the word the

@@ -95,8 +95,8 @@ def test_readme_device_recipe_gives_what_use_hardware_gives(tmp_path):
     readme = (ROOT / 'README.md').read_text()
     recipe = re.search(r'P="--params-file [^"]*', readme)
     assert recipe, 'README has no ros2 run recipe for a device'
-    assert re.findall(r'config/(\w+\.yaml)', recipe.group(0)) == ['edcc_ros.yaml',
-                                                                   'hardware.yaml']
+    configs = re.findall(r'config/(\w+\.yaml)', recipe.group(0))
+    assert configs == ['edcc_ros.yaml', 'hardware.yaml']
     port = str(tmp_path / 'ttyACM0')  # absent: the driver only retries
     scenario = get_scenario('pendulum')
     expected = scenario_parameters(scenario, 'edcc', mode='realtime')

@@ -124,7 +124,7 @@ def test_rejects_a_bad_parameter_with_a_reason(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(240)
 def test_realtime_1khz_30s_no_drops_and_cpu_reported(tmp_path: Path,
-                                                    probe: StatusProbe) -> None:
+                                                     probe: StatusProbe) -> None:
     """Four streams at 1 kHz in real time for 30 s, every message in the bag.
 
     The graph offers reliable, keep last 1000 here and the recorder matches it (reliability

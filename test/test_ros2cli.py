@@ -205,8 +205,8 @@ def test_ros2_launch_show_args_describes_every_argument_and_a_bad_one_stops_it(c
     res = cli.run('launch', 'edcc_ros', 'edcc.launch.py', '--show-args')
     assert res.returncode == 0, res
     assert 'no description given' not in res.stdout, res.stdout
-    assert re.findall(r"^    '(\w+)':$", res.stdout, re.M) == [a.name for a in
-                                                                launch_arguments()]
+    shown = re.findall(r"^    '(\w+)':$", res.stdout, re.M)
+    assert shown == [a.name for a in launch_arguments()]
     bad = cli.run('launch', 'edcc_ros', 'edcc.launch.py', 'device:=driver', 'mode:=lockstep')
     assert bad.returncode != 0 and 'Traceback' not in bad.stdout + bad.stderr, bad
     assert "launch argument mode:='lockstep': device:=driver runs in realtime only" in \

@@ -177,4 +177,3 @@ def make_environment(kind: str, surface: float = 0.1, **params: float) -> Enviro
         raise ValueError(f'unknown environment {kind!r}; expected one of '
                          f'{", ".join(sorted(REGISTRY))}') from None
     return cls(surface, **params)
-

@@ -28,7 +28,9 @@ from typing import Callable
 
 import numpy as np
 
-from edcc_ros.core.device.loop import DeviceLoop, quantize as quantize, saturate as saturate
+# quantize and saturate: re-exported, the plant models' public helpers.
+from edcc_ros.core.device.loop import (DeviceLoop, quantize as quantize,  # noqa: F401
+                                       saturate as saturate)
 from edcc_ros.core.validation import finite, non_negative, positive
 
 #: A hand set-point trajectory: time [s] -> (position [m or rad], velocity [m/s or rad/s]).

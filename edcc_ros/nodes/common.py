@@ -25,7 +25,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 # Re-exported: the nodes' run() and the tools use them from here.
 from edcc_ros.realtime import (apply_process_priority, apply_realtime_priority,  # noqa: F401
-                                realtime_priority)
+                               realtime_priority)
 from edcc_ros import transport
 from edcc_ros.stopflag import StopFlag
 

@@ -127,7 +127,7 @@ class DeviceDriver(GraphNode):
         # across is a constant (docs/device-driver.md, "Timed commands").
         d('command_delay', HARDWARE_COMMAND_DELAY, 'timed commands: the command answering device '
           'sample k acts over exactly [k+D, k+D+1], an interval no command reached in time '
-          'gets zero [samples]; 0: the device holds the newest command. Set the passivation\'s '
+          "gets zero [samples]; 0: the device holds the newest command. Set the passivation's "
           'command_delay to the same D', read_only=True, low=0, high=TIMED_WINDOW)
 
     @staticmethod

@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
-                                      VARIANTS)
+                                       VARIANTS)
 from edcc_ros.core.records import STATE_FIELDS
 from edcc_ros.core.validation import non_negative
 from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
@@ -51,12 +51,12 @@ class PassivationNode(GraphNode):
         d('memory_resolution', 0.0, 'EDCC memory key resolution [m or rad]; set it to the '
           'encoder resolution', read_only=True, low=0.0, high=1.0)
         d('command_delay', 0, 'samples between a command and its effect at the device; the '
-          'prediction spans them (0: the paper\'s eq. 8); with device_driver, its own '
+          "prediction spans them (0: the paper's eq. 8); with device_driver, its own "
           'command_delay', read_only=True, low=0, high=100)
-        d('max_effort', 0.0, 'the actuator\'s effort limit [N·m or N]: predict with the '
-          'force it can apply (f_c and f clipped); 0 for none (the paper\'s controller); '
-          'change it with the driver\'s', low=0.0, high=1e9)
-        d('prediction', 'velocity', "how the motion is extrapolated over the prediction "
+        d('max_effort', 0.0, "the actuator's effort limit [N·m or N]: predict with the "
+          "force it can apply (f_c and f clipped); 0 for none (the paper's controller); "
+          "change it with the driver's", low=0.0, high=1e9)
+        d('prediction', 'velocity', 'how the motion is extrapolated over the prediction '
           "horizon: 'velocity' (eq. 8) or 'acceleration' (with command_delay, into stiff "
           'walls)', read_only=True, choices=PREDICTIONS)
         d('unanswered', 'hold', 'what the device applies over the interval of a sample this '
@@ -66,11 +66,11 @@ class PassivationNode(GraphNode):
         d('encoder_resolution', 0.0, 'the encoder resolution [m or rad] the positions are '
           'quantized to (device_driver: 2 pi / (pulses_per_rev decoding transmission_ratio)); '
           'the passivation derives its energy band, velocity floor and force bound from it '
-          '(docs/device-aware.md); 0 for exact positions (the paper\'s controller)',
+          "(docs/device-aware.md); 0 for exact positions (the paper's controller)",
           read_only=True, low=0.0, high=1.0)
         d('velocity_cutoff_hz', 0.0, 'cutoff [Hz] of the low-pass the device applies to the '
           'velocity it publishes (device_driver: its velocity_cutoff_hz); told it, the '
-          'passivation differentiates the positions itself (the filter\'s lag would put f_d '
+          "passivation differentiates the positions itself (the filter's lag would put f_d "
           'out of phase); 0 for none', read_only=True, low=0.0, high=1e6)
         d('memory_capacity', 1_000_000, 'hard bound on EDCC memory entries', read_only=True,
           low=1, high=100_000_000)

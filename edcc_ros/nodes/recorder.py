@@ -176,7 +176,7 @@ class Recorder(GraphNode):
 
     def _declare(self) -> None:
         specs: list[tuple[str, Any, str, bool, tuple[float, float] | None]] = [
-            ('topics', DEFAULT_TOPICS, 'topics to record; relative names follow this node\'s '
+            ('topics', DEFAULT_TOPICS, "topics to record; relative names follow this node's "
              'namespace; /parameter_events is always added', True, None),
             ('storage', 'mcap', 'storage plugin: mcap or sqlite3', True, None),
             ('output_dir', 'bags', 'directory in which the bag directory is created', True,
@@ -197,7 +197,7 @@ class Recorder(GraphNode):
              (1, 100000)),
             ('discovery_period', 0.1, 'how often new topics and nodes are looked for [s]',
              True, (0.01, 60.0)),
-            ('parameter_timeout', 10.0, 'how long a new node\'s parameter services are waited '
+            ('parameter_timeout', 10.0, "how long a new node's parameter services are waited "
              'for [s]', True, (0.0, 3600.0)),
             ('drain', True, 'in each message callback, also take what has arrived on the '
              'other topics (fewer executor wake-ups: less CPU)', True, None),

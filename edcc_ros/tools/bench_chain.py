@@ -27,7 +27,7 @@ from typing import Any, Sequence
 
 TOPICS = ('joint_states', 'environment/effort', 'effort_command', 'passivation/state')
 
-_READER = '''
+_READER = """
 import sys, time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -44,7 +44,7 @@ executor.add_node(node)
 end = time.monotonic() + 120.0
 while time.monotonic() < end and rclpy.ok():
     executor.spin_once(timeout_sec=0.1)
-'''
+"""
 
 
 def _quantiles(values_us: Any) -> dict[str, float]:

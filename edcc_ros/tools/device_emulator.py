@@ -322,6 +322,7 @@ class DeviceEmulator:
         loop.step(move=not self.hold)
         self.tick += 1
 
+
 def device_energy(emulator: DeviceEmulator) -> tuple[list[float], list[float]]:
     """(positions, energy) per sample from the device's own record: the energy absorbed by
     the controller, ``E[k] = E[k-1] + f[k-1] (x[k] - x[k-1])`` (eq. 1) with the force the
@@ -387,7 +388,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ('transmission_ratio', repr(conv.transmission_ratio)),
             ('torque_constant', conv.torque_constant),
             ('amplifier_scale', repr(conv.amplifier_scale)), ('max_effort', conv.max_effort))),
-        flush=True)
+          flush=True)
     emu.start()
     try:
         held = emu.hold

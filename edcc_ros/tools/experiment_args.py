@@ -124,7 +124,7 @@ def parser() -> argparse.ArgumentParser:
                     f'(default {HARDWARE_COMMAND_DELAY} on a device, 0 for sim_device: the '
                     'newest command by the deadline)')
     ap.add_argument('--duration', type=float, default=None,
-                    help='run length [s] (default: the scenario\'s)')
+                    help="run length [s] (default: the scenario's)")
     ap.add_argument('--out', type=Path, required=True, help='output directory')
     ap.add_argument('--composed', action='store_true',
                     help='all nodes in this one process, on one executor')

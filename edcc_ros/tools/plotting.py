@@ -152,4 +152,3 @@ def figure(path: Path, curves: Sequence[Curve], panels: Sequence[str], title: st
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
