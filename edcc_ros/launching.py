@@ -24,6 +24,7 @@ from typing import Any
 
 from edcc_ros.core.passivation import METHODS, VARIANTS
 from edcc_ros.core.scenarios import SCENARIOS, get_scenario
+from edcc_ros.core.validation import ParameterError
 from edcc_ros.graph import config_dir, load_graph, scenario_parameters, write_params_file
 
 DEVICES = ('sim', 'driver')
@@ -91,9 +92,10 @@ def _number(name: str, text: str, kind: type) -> Any:
     try:
         value = kind(text)
     except ValueError:
-        raise ValueError(f'launch argument {name}:={text!r} is not a {kind.__name__}') from None
+        raise ParameterError(
+            f'launch argument {name}:={text!r} is not a {kind.__name__}') from None
     if not math.isfinite(value) or value < 0:
-        raise ValueError(f'launch argument {name}:={text!r} must be >= 0')
+        raise ParameterError(f'launch argument {name}:={text!r} must be >= 0')
     return value
 
 
@@ -103,12 +105,12 @@ def launch_plan(args: dict[str, str], overrides_dir: Path | None = None) -> list
     :param overrides_dir: where ``device:=driver`` writes its per-node overrides file (one
         process holds three nodes, so a dict, which launch_ros gives every node of the
         process, will not do); default a new temporary directory.
-    :raises ValueError: an argument that does not fit, with its name.
+    :raises ParameterError: an argument that does not fit, with its name.
     """
     for a in launch_arguments():
         if a.choices and args[a.name] not in a.choices:
-            raise ValueError(f'launch argument {a.name}:={args[a.name]!r}: one of '
-                             f'{", ".join(a.choices)}')
+            raise ParameterError(f'launch argument {a.name}:={args[a.name]!r}: one of '
+                                 f'{", ".join(a.choices)}')
     duration = _number('duration', args['duration'], float)
     if args['device'] == 'sim':
         return _sim_plan(args, duration)
@@ -129,11 +131,11 @@ def _sim_plan(args: dict[str, str], duration: float) -> list[LaunchProcess]:
 def _driver_plan(args: dict[str, str], duration: float,
                  overrides_dir: Path | None) -> list[LaunchProcess]:
     if args['scenario']:
-        raise ValueError(f"launch argument scenario:={args['scenario']!r} is for device:=sim; "
-                         "a device's environment and guards are in hardware_file")
+        raise ParameterError(f"launch argument scenario:={args['scenario']!r} is for "
+                             "device:=sim; a device's environment and guards are in hardware_file")
     if args['mode'] != 'realtime':
-        raise ValueError(f"launch argument mode:={args['mode']!r}: device:=driver runs in "
-                         'realtime only (the device keeps its own time)')
+        raise ParameterError(f"launch argument mode:={args['mode']!r}: device:=driver runs "
+                             'in realtime only (the device keeps its own time)')
     driver: dict[str, Any] = {'duration': duration, 'auto_enable': args['enable'] == 'true'}
     if args['port']:
         driver['port'] = args['port']

@@ -15,6 +15,8 @@ import gc
 import os
 import sys
 
+from edcc_ros.core.validation import ParameterError
+
 
 def realtime_priority() -> int:
     """``EDCC_ROS_RT_PRIORITY``: SCHED_FIFO priority (1-99) of a loop process; 0 is off."""
@@ -22,9 +24,10 @@ def realtime_priority() -> int:
     try:
         prio = int(raw)
     except ValueError:
-        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be an integer 0-99, got {raw!r}') from None
+        raise ParameterError(
+            f'EDCC_ROS_RT_PRIORITY must be an integer 0-99, got {raw!r}') from None
     if not 0 <= prio <= 99:
-        raise ValueError(f'EDCC_ROS_RT_PRIORITY must be 0-99, got {prio}')
+        raise ParameterError(f'EDCC_ROS_RT_PRIORITY must be 0-99, got {prio}')
     return prio
 
 

@@ -40,6 +40,7 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import serialize_message
 
+from edcc_ros.core.validation import ParameterError
 from edcc_ros.stopflag import StopFlag
 
 #: Environment variable: ``0`` turns the in-process transport off for this process.
@@ -59,7 +60,7 @@ def enabled() -> bool:
     """Whether this process uses the in-process transport (``EDCC_ROS_INPROCESS``)."""
     value = os.environ.get(ENV, '1')
     if value not in ('0', '1'):
-        raise ValueError(f'{ENV} must be 0 or 1, got {value!r}')
+        raise ParameterError(f'{ENV} must be 0 or 1, got {value!r}')
     return value == '1'
 
 
@@ -303,7 +304,7 @@ class InProcessPublisher(Publisher):
 #: in-process deliveries are done; ``thread`` hands them to a writer thread of their own.
 EGRESS = os.environ.get('EDCC_ROS_EGRESS', 'inline')
 if EGRESS not in ('inline', 'thread'):
-    raise ValueError(f'EDCC_ROS_EGRESS must be inline or thread, got {EGRESS!r}')
+    raise ParameterError(f'EDCC_ROS_EGRESS must be inline or thread, got {EGRESS!r}')
 _egress_queue: 'SimpleQueue[list[tuple[InProcessPublisher, bytes]]]' = SimpleQueue()
 _egress_thread: threading.Thread | None = None
 

@@ -154,6 +154,17 @@ def test_dds_copies_leave_after_the_command_and_only_for_a_reader(context, monke
 
 
 @pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
+def joint_state_stamps(bag):
+    """The header stamps [ns] of every JointState topic of ``bag``, in the bag's order."""
+    stamps = {}
+    with Reader(bag) as reader:
+        for conn, _, raw in reader.messages():
+            if conn.msgtype == 'sensor_msgs/msg/JointState':
+                msg = deserialize_message(raw, JointState)
+                stamps.setdefault(conn.topic, []).append(stamp_ns(msg.header.stamp))
+    return stamps
+
+
 def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_everything(
         tmp_path, method):
     metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', method,
@@ -162,12 +173,7 @@ def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_ever
     assert_matches_core(tmp_path, metrics, 'wall_18k', method)
     # The recorder, another process, got every message the loop delivered in-process, in
     # order: one per sample on each stream (and the last zero command at shutdown).
-    stamps = {}
-    with Reader(tmp_path / 'bag') as reader:
-        for conn, _, raw in reader.messages():
-            if conn.msgtype == 'sensor_msgs/msg/JointState':
-                msg = deserialize_message(raw, JointState)
-                stamps.setdefault(conn.topic, []).append(stamp_ns(msg.header.stamp))
+    stamps = joint_state_stamps(tmp_path / 'bag')
     steps = [k * 1_000_000 for k in range(1000)]
     for topic in ('/joint_states', '/environment/effort', '/passivation/state'):
         assert stamps[topic] == steps, topic
@@ -188,12 +194,7 @@ def test_the_bag_of_a_1_khz_real_time_in_process_run_has_every_device_sample(tmp
                              timeout=180.0)
     samples = int(metrics['timing']['samples'])
     assert samples == 2000
-    topics = {}
-    with Reader(tmp_path / 'bag') as reader:
-        for conn, _, raw in reader.messages():
-            if conn.msgtype == 'sensor_msgs/msg/JointState':
-                msg = deserialize_message(raw, JointState)
-                topics.setdefault(conn.topic, []).append(stamp_ns(msg.header.stamp))
+    topics = joint_state_stamps(tmp_path / 'bag')
     states = topics['/passivation/state']
     # Joint states of the closed loop: every sample from the first the passivation answered
     # to the last (the device publishes samples + 1 of them), each once, in order.

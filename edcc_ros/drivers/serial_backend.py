@@ -11,6 +11,7 @@ import time
 from typing import Any, Callable
 
 from edcc_ros.core.device.backend import Backend, DeviceSample, LinkError
+from edcc_ros.core.validation import ParameterError
 from edcc_ros.core.device.protocol import (COMMAND_FULL_SCALE, decode_hello, decode_sample,
                                            encode_command, encode_frame, encode_hello,
                                            FrameDecoder, GOODBYE, Hello, HELLO_ACK,
@@ -56,7 +57,7 @@ class SerialBackend(Backend):
         self.baudrate = int(baudrate)
         self.handshake_timeout = float(handshake_timeout)
         if not self.handshake_timeout > 0.0:
-            raise ValueError(f'handshake_timeout must be > 0 s, got {handshake_timeout!r}')
+            raise ParameterError(f'handshake_timeout must be > 0 s, got {handshake_timeout!r}')
         self._factory = serial_factory or _open_pyserial
         self._ser: Any = None
         self.decoder = FrameDecoder(HOST_RECEIVES)

@@ -1,59 +1,68 @@
-"""What every edcc_ros node shares: QoS, stamps, parameters, and a clean main loop."""
+"""What every edcc_ros node shares: QoS, stamps, parameters, validated intake of samples,
+pre-allocated messages, diagnostics, and a clean main loop."""
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import gc
 import math
+from operator import attrgetter
 import os
 import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.rcutils_logger import RcutilsLogger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import ok, try_shutdown
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from sensor_msgs.msg import JointState
 
+from edcc_ros.core.validation import ParameterError
 # Re-exported: the nodes' run() and the tools use them from here.
-from edcc_ros.realtime import (apply_process_priority, apply_realtime_priority,  # noqa: F401
-                               realtime_priority)
+from edcc_ros.realtime import (apply_process_priority as apply_process_priority,  # noqa: F401
+                               apply_realtime_priority as apply_realtime_priority,
+                               realtime_priority as realtime_priority)
 from edcc_ros import transport
 from edcc_ros.stopflag import StopFlag
 
 MODES = ('lockstep', 'realtime')
 
+
+def _volatile(reliability: ReliabilityPolicy, history: HistoryPolicy, depth: int) -> QoSProfile:
+    # Volatile throughout: a late joiner of a 1 kHz stream wants the next sample, not old ones.
+    return QoSProfile(reliability=reliability, history=history, depth=depth,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+_RELIABLE, _BEST_EFFORT = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
+_KEEP_LAST, _KEEP_ALL = HistoryPolicy.KEEP_LAST, HistoryPolicy.KEEP_ALL
 #: Lockstep: nothing may be lost, the graph paces itself; depth covers slow observers.
-LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                          depth=1000, durability=DurabilityPolicy.VOLATILE)
+LOCKSTEP_QOS = _volatile(_RELIABLE, _KEEP_LAST, 1000)
 #: Real time: only the newest sample matters; a retransmitted old one would be late anyway.
-REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                          history=HistoryPolicy.KEEP_LAST, depth=1,
-                          durability=DurabilityPolicy.VOLATILE)
+REALTIME_QOS = _volatile(_BEST_EFFORT, _KEEP_LAST, 1)
 #: Observers (collector, recorder) of a real-time stream: best effort like the publishers,
 #: but a deep queue, so a burst is buffered rather than overwritten.
-OBSERVER_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                          history=HistoryPolicy.KEEP_LAST, depth=1000,
-                          durability=DurabilityPolicy.VOLATILE)
+OBSERVER_QOS = _volatile(_BEST_EFFORT, _KEEP_LAST, 1000)
 #: What a lockstep publisher offers: KEEP_ALL, so a reliable KEEP_ALL observer in another
 #: process (the recorder) paces an in-process loop instead of losing samples.
-LOCKSTEP_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                                    history=HistoryPolicy.KEEP_ALL, depth=1000,
-                                    durability=DurabilityPolicy.VOLATILE)
+LOCKSTEP_PUBLISHER_QOS = _volatile(_RELIABLE, _KEEP_ALL, 1000)
 #: What a real-time publisher offers: reliable with 1 s of history at 4 kHz. The loop's
 #: best-effort readers still get best effort (newest first, nothing retransmitted to them);
 #: a reliable observer gets every sample unless it falls 4096 behind, and never blocks it.
-REALTIME_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                                    history=HistoryPolicy.KEEP_LAST, depth=4096,
-                                    durability=DurabilityPolicy.VOLATILE)
+REALTIME_PUBLISHER_QOS = _volatile(_RELIABLE, _KEEP_LAST, 4096)
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST, depth=10)
 
@@ -85,7 +94,7 @@ def executor_kind() -> str:
     """The executor of this process: ``EDCC_ROS_EXECUTOR`` if set, else the default."""
     kind = os.environ.get('EDCC_ROS_EXECUTOR', DEFAULT_EXECUTOR)
     if kind not in EXECUTORS:
-        raise ValueError(f'EDCC_ROS_EXECUTOR must be one of {EXECUTORS}, got {kind!r}')
+        raise ParameterError(f'EDCC_ROS_EXECUTOR must be one of {EXECUTORS}, got {kind!r}')
     return kind
 
 
@@ -97,13 +106,14 @@ def make_executor(kind: str | None = None) -> Any:
     """
     kind = kind or executor_kind()
     if kind == 'events':
-        from rclpy.experimental import EventsExecutor
+        from rclpy.experimental.events_executor import EventsExecutor
         return EventsExecutor()
     return SingleThreadedExecutor()
 
 
 def stamp_ns(stamp: Time) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    ns: int = stamp.sec * 1_000_000_000 + stamp.nanosec
+    return ns
 
 
 def set_stamp(stamp: Time, ns: int) -> None:
@@ -118,18 +128,92 @@ def copy_stamp(dst: Time, src: Time) -> None:
     dst.nanosec = src.nanosec
 
 
-def names_joint(names: Sequence[str], joint: str) -> bool:
-    """Whether a message's ``name`` field is exactly ``[joint]`` (no list built per sample)."""
-    return len(names) == 1 and names[0] == joint
+def unlimited_if_zero(value: float) -> float:
+    """A limit as the core takes it from a parameter whose 0 means none: ``inf``."""
+    return value if value > 0 else math.inf
 
 
-def finite_list(values: Sequence[float]) -> bool:
-    # A loop, not all() over a generator: this runs several times per sample.
-    isfinite = math.isfinite
-    for v in values:
-        if not isfinite(v):
-            return False
-    return True
+def zero_if_unlimited(value: float) -> float:
+    """The inverse, for a parameter's default: an infinite limit is the parameter's 0."""
+    return value if math.isfinite(value) else 0.0
+
+
+def joint_message(names: Sequence[str], *fields: str) -> Any:
+    """A JointState allocated once and refilled at every sample: ``name`` set, each of
+    ``fields`` (``position``, ``velocity``, ``effort``) as many zeros as names."""
+    msg = JointState()
+    msg.name = list(names)
+    for name in fields:
+        setattr(msg, name, [0.0] * len(names))
+    return msg
+
+
+class SampleIntake:
+    """Validated intake of one joint's JointState messages: each of ``fields`` holds exactly
+    one finite value, and ``name`` is ``[joint]`` (or, with ``unnamed_ok``, may be empty;
+    with ``joint=None`` it is not looked at).
+
+    :meth:`accept` counts a rejected message in :attr:`rejected` and warns at most once a
+    second (a :class:`Throttle`, never per sample). :meth:`check` only answers, for a node
+    that sorts rejections itself. Both allocate nothing.
+    """
+
+    __slots__ = ('what', 'rejected', '_joint', '_unnamed_ok', '_getters', '_logger', '_log')
+
+    def __init__(self, logger: RcutilsLogger, what: str, fields: Sequence[str],
+                 joint: str | None = None, *, unnamed_ok: bool = False) -> None:
+        self.what = what
+        self.rejected = 0
+        self._joint = joint
+        self._unnamed_ok = unnamed_ok
+        self._getters = tuple(attrgetter(f) for f in fields)
+        self._logger = logger
+        self._log = Throttle(1.0)
+
+    def check(self, msg: Any) -> bool:
+        """Whether ``msg`` is well-formed (see the class)."""
+        joint = self._joint
+        if joint is not None:
+            names = msg.name
+            if not (len(names) == 1 and names[0] == joint) and (names or not self._unnamed_ok):
+                return False
+        isfinite = math.isfinite
+        for get in self._getters:
+            values = get(msg)
+            if len(values) != 1 or not isfinite(values[0]):
+                return False
+        return True
+
+    def accept(self, msg: Any) -> bool:
+        """:meth:`check`, counting and (throttled) reporting a rejected message."""
+        if self.check(msg):
+            return True
+        self.rejected += 1
+        if self._log.ready():
+            self._logger.warning(f'dropping malformed {self.what} ({self.rejected} so far)')
+        return False
+
+
+def diagnostics(node: Node, name: str, level: bytes, message: str,
+                values: Mapping[str, object], hardware_id: str = '') -> Any:
+    """A DiagnosticArray of one status, stamped now by ``node``'s clock, every value as text."""
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                              values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+    arr = DiagnosticArray(status=[status])
+    arr.header.stamp = node.get_clock().now().to_msg()
+    return arr
+
+
+@contextmanager
+def user_values() -> Iterator[None]:
+    """Around a core constructor given a node's parameters: a ValueError it raises rejects
+    those values (one line, no traceback), so it is re-raised as a ParameterError."""
+    try:
+        yield
+    except ParameterError:
+        raise
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from exc
 
 
 class Throttle:
@@ -156,11 +240,11 @@ class Throttle:
 class ParameterHelper:
     """Declares parameters with descriptors and validates every change with a reason.
 
-    ``validate(name, value, pending)`` raises ValueError with the reason to reject a value;
-    ``pending`` maps every parameter name to the value it will have if the change is
-    accepted, so cross-parameter rules can be checked. ``apply(changes)`` is called after a
-    change passed validation; if it raises ValueError the change is rejected and nothing is
-    set.
+    ``validate(name, value, pending)`` raises ValueError (ParameterError) with the reason to
+    reject a value; ``pending`` maps every parameter name to the value it will have if the
+    change is accepted, so cross-parameter rules can be checked. ``apply(changes)`` is called
+    after a change passed validation; if it raises ValueError the change is rejected and
+    nothing is set. A list parameter's value is a list.
     """
 
     def __init__(self, node: Node, validate: Callable[[str, Any, dict[str, Any]], None],
@@ -186,14 +270,21 @@ class ParameterHelper:
                 desc.floating_point_range = [FloatingPointRange(from_value=float(low),
                                                                 to_value=float(high))]
         value = self._node.declare_parameter(name, default, desc).value
+        if isinstance(default, list):
+            value = list(value)
         self.values[name] = value
         return value
 
-    def start(self) -> None:
-        """Validate the initial values (from YAML or the command line), then watch changes."""
-        for name, value in self.values.items():
-            self._validate(name, value, self.values)
+    def start(self) -> dict[str, Any]:
+        """Validate the initial values (from YAML or the command line), then watch changes.
+
+        :returns: the values. A rejected one raises ParameterError: it is the user's.
+        """
+        with user_values():
+            for name, value in self.values.items():
+                self._validate(name, value, self.values)
         self._node.add_on_set_parameters_callback(self._on_set)
+        return self.values
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         pending = dict(self.values)
@@ -206,7 +297,8 @@ class ParameterHelper:
         try:
             for name, value in changes.items():
                 if type(value) is not type(self.values[name]):
-                    raise ValueError(f'{name} must be of type {type(self.values[name]).__name__}')
+                    raise ParameterError(
+                        f'{name} must be of type {type(self.values[name]).__name__}')
                 self._validate(name, value, pending)
             if changes:
                 self._apply(changes)
@@ -216,15 +308,37 @@ class ParameterHelper:
         return SetParametersResult(successful=True)
 
 
+#: Nodes of this process not destroyed yet: run() destroys one whose ``__init__`` raised
+#: too (no factory returned it), before the context shuts down.
+_LIVE: list[GraphNode] = []
+
+
 class GraphNode(Node):
     """Base of the edcc_ros nodes: ``finished`` ends the run, ``on_shutdown`` makes it safe.
 
     Its publishers and subscriptions go through the in-process transport
     (:mod:`edcc_ros.transport`, docs/inprocess.md): a message to a node of the same process is
-    a direct call, and the node cannot tell.
+    a direct call, and the node cannot tell. ``self._params`` is its :class:`ParameterHelper`,
+    validating with :meth:`_validate` and applying with :meth:`_apply`.
     """
 
     finished = False
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        _LIVE.append(self)
+        self._params = ParameterHelper(self, self._validate, self._apply)
+
+    def get_logger(self) -> RcutilsLogger:
+        # Typed here, once: rclpy leaves Node.get_logger unannotated.
+        logger: RcutilsLogger = super().get_logger()  # type: ignore[no-untyped-call]
+        return logger
+
+    def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
+        """Raise ParameterError if ``value`` of ``name`` is not acceptable (given ``pending``)."""
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        """Make validated ``changes`` take effect (the read-only ones never change)."""
 
     def create_publisher(self, msg_type: Any, topic: str, qos_profile: QoSProfile | int,
                          **kwargs: Any) -> Any:
@@ -239,7 +353,7 @@ class GraphNode(Node):
             transport.attach(self, pub, topic)
         return pub
 
-    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[..., None],
                             qos_profile: QoSProfile | int, **kwargs: Any) -> Any:
         if kwargs.get('raw'):
             # Serialized messages come from DDS only (the recorder's way of taking them).
@@ -258,6 +372,8 @@ class GraphNode(Node):
         return transport.subscribe(self, msg_type, topic, callback, make_dds)
 
     def destroy_node(self) -> None:
+        if self in _LIVE:
+            _LIVE.remove(self)
         transport.detach(self)
         # A reliable observer (the recorder) may not have every sample yet: its publisher's
         # history has them until it acknowledges, so wait for that (bounded) before it goes.
@@ -272,7 +388,7 @@ class GraphNode(Node):
                     pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
                 except Exception:  # noqa: BLE001 - a context already shut down: nothing to wait
                     break
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
     def on_shutdown(self) -> None:
         """Called once before the node is destroyed (publish a last zero command, close files)."""
@@ -299,10 +415,18 @@ def spin_nodes(nodes: Sequence[GraphNode], stop: 'StopFlag | threading.Event',
         executor.add_node(n)
     try:
         # A short timeout returns to Python regularly so a signal is seen promptly.
-        while not stop.is_set() and rclpy.ok() and not any(n.finished for n in nodes):
+        while not stop.is_set() and ok() and not any(n.finished for n in nodes):
             executor.spin_once(timeout_sec=0.05)
     finally:
         executor.shutdown(timeout_sec=0.5)
+
+
+#: What a user's choice can raise while nodes are built: one line, exit code 2.
+USER_ERRORS = (ParameterError, InvalidParameterTypeException, InvalidParameterValueException)
+
+
+def _user_error(exc: BaseException) -> None:
+    print('error: ' + ' '.join(str(exc).split()), file=sys.stderr)
 
 
 def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = None,
@@ -310,6 +434,11 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     """The ``main()`` of every executable: init, spin, and on SIGINT/SIGTERM or the end of the
     run call each node's ``on_shutdown`` *before* the context goes down (so a last zero
     command can still be published), then destroy and shut down. Exit code 0, no traceback.
+
+    A value the user chose that is rejected (a :class:`ParameterError`, or rclpy's
+    descriptor checks) is one line on stderr and exit code 2. Any other exception is a
+    defect: the nodes are shut down and destroyed all the same, and it propagates with its
+    traceback.
 
     :param executor_kind: ``events`` or ``single``; default from ``EDCC_ROS_EXECUTOR``.
     :param loop_node: a node of the 1 kHz loop, which gets ``EDCC_ROS_RT_PRIORITY``;
@@ -320,8 +449,8 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
     """
     try:
         prio = realtime_priority() if loop_node else 0
-    except ValueError as exc:
-        print(f'error: {exc}', file=sys.stderr)
+    except ParameterError as exc:
+        _user_error(exc)
         return 2
     # rclpy's own handlers would shut the context down before we could publish zero torque.
     rclpy.init(args=args if args is not None else sys.argv,
@@ -350,10 +479,10 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         spin_nodes(nodes, stop, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+    except USER_ERRORS as exc:
         # A rejected parameter at start-up (by a node's check, or by rclpy against the
         # descriptor's range or type): say why, on one line, without a traceback.
-        print(f'error: {exc}', file=sys.stderr)
+        _user_error(exc)
         code = 2
     finally:
         # Every node's on_shutdown before any is destroyed: a device thread may still be
@@ -362,9 +491,11 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
             for n in nodes:
                 n.on_shutdown()
         finally:
-            for n in nodes:
+            # A node whose __init__ raised is in no list but _LIVE: alive, its handles would
+            # outlast the context and the process could hang in its exit.
+            for n in nodes + [n for n in _LIVE if n not in nodes]:
                 n.destroy_node()
-            rclpy.try_shutdown()
+            try_shutdown()
             # Done and closed: a late second signal (ros2 launch forwards the terminal's
             # SIGINT) must not find Python's finalization, which puts SIG_DFL back, and end a
             # clean exit as 'killed by SIGINT'. Ignored signals stay ignored through it.

@@ -18,11 +18,10 @@ watchdog trips, saturation count and more.
 from __future__ import annotations
 
 from dataclasses import replace
-import math
 import threading
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
@@ -32,9 +31,10 @@ from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
 from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.drivers import backend_class, make_backend, parse_options
 from edcc_ros.graph import HARDWARE_COMMAND_DELAY
-from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
-                                   GraphNode, names_joint, ParameterHelper, REALTIME_QOS, run,
-                                   set_stamp, stamp_ns)
+from edcc_ros.core.validation import ParameterError
+from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
+                                   fed_in_process, GraphNode, joint_message, REALTIME_QOS, run,
+                                   SampleIntake, set_stamp, stamp_ns, user_values)
 
 #: Parameters that may change while running (all others are read-only).
 _MUTABLE = ('max_effort', 'command_timeout')
@@ -45,14 +45,14 @@ class DeviceDriver(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('device_driver', **kwargs)
-        self._params = ParameterHelper(self, self._validate, self._apply)
         self._declare()
-        self._params.start()
-        v = self._params.values
+        v = self._params.start()
         self.joint_name: str = v['joint_name']
-        backend = make_backend(v['backend'], v['port'], v['baudrate'], v['backend_options'])
-        self.core = DriverCore(backend, self._conversion(v), self._config(v))
-        self.bad_commands = 0
+        with user_values():
+            backend = make_backend(v['backend'], v['port'], v['baudrate'], v['backend_options'])
+            self.core = DriverCore(backend, self._conversion(v), self._config(v))
+        self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
+                                         self.joint_name, unnamed_ok=True)
         self._duration_ns = int(round(v['duration'] * 1e9))
         self._first_ns = -1
         self._pub = self.create_publisher(JointState, 'joint_states', REALTIME_QOS)
@@ -65,11 +65,7 @@ class DeviceDriver(GraphNode):
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/set_zero', self._on_set_zero)
         self.create_timer(1.0, self.publish_diagnostics)
-        self._msg = JointState()
-        self._msg.name = [self.joint_name]
-        self._msg.position = [0.0]
-        self._msg.velocity = [0.0]
-        self._msg.effort = [0.0]
+        self._msg = joint_message([self.joint_name], 'position', 'velocity', 'effort')
         self._state = self._fault = ''
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name='device_driver_rt',
@@ -148,16 +144,17 @@ class DeviceDriver(GraphNode):
         elif name == 'backend_options':
             parse_options(value)
         elif name == 'decoding' and value not in DECODINGS:
-            raise ValueError(f'decoding must be 1, 2 or 4, got {value!r}')
+            raise ParameterError(f'decoding must be 1, 2 or 4, got {value!r}')
         elif name == 'direction' and value not in (1, -1):
-            raise ValueError(f'direction must be +1 or -1, got {value!r}')
+            raise ParameterError(f'direction must be +1 or -1, got {value!r}')
         elif name in ('command_delay', 'backend') and pending['command_delay']:
             if not backend_class(pending['backend']).timed_commands:
-                raise ValueError(f'command_delay={pending["command_delay"]} needs a backend '
-                                 f'with timed commands; {pending["backend"]!r} has none')
+                raise ParameterError(f'command_delay={pending["command_delay"]} needs a '
+                                     f'backend with timed commands; {pending["backend"]!r} '
+                                     'has none')
         elif name in ('command_timeout', 'device_watchdog', 'link_timeout', 'rate_hz'):
             if pending['command_timeout'] < 1.0 / pending['rate_hz']:
-                raise ValueError('command_timeout must be at least one sample period')
+                raise ParameterError('command_timeout must be at least one sample period')
         # Whatever the parameter, the whole set must still make a valid device.
         self._conversion(pending)
         self._config(pending)
@@ -234,13 +231,13 @@ class DeviceDriver(GraphNode):
                 self._stop.set()
 
     def _on_command(self, msg: JointState) -> None:
-        if (len(msg.effort) != 1 or not math.isfinite(msg.effort[0])
-                or (msg.name and not names_joint(msg.name, self.joint_name))):
-            self.bad_commands += 1
-            self.get_logger().warn('dropping malformed effort_command',
-                                   throttle_duration_sec=1.0)
-            return
-        self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+        if self._commands_in.accept(msg):
+            self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+
+    @property
+    def bad_commands(self) -> int:
+        """Malformed effort commands dropped."""
+        return self._commands_in.rejected
 
     # -- services --------------------------------------------------------------------------
     def _respond(self, response: Any, result: tuple[bool, str], what: str) -> Any:
@@ -275,21 +272,14 @@ class DeviceDriver(GraphNode):
 
     def publish_diagnostics(self) -> None:
         st = self.diagnostics()
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        status = DiagnosticStatus(name='device_driver: link', hardware_id=str(st['device']))
         if st['link_state'] != CONNECTED or st['fault']:
-            status.level = DiagnosticStatus.ERROR
-            status.message = str(st['fault'] or st['link_message'])
+            level, message = DiagnosticStatus.ERROR, str(st['fault'] or st['link_message'])
         elif not st['enabled']:
-            status.level = DiagnosticStatus.WARN
-            status.message = 'connected, disabled'
+            level, message = DiagnosticStatus.WARN, 'connected, disabled'
         else:
-            status.level = DiagnosticStatus.OK
-            status.message = 'connected, enabled'
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in st.items()]
-        arr.status = [status]
-        self._diag_pub.publish(arr)
+            level, message = DiagnosticStatus.OK, 'connected, enabled'
+        self._diag_pub.publish(diagnostics(self, 'device_driver: link', level, message, st,
+                                           str(st['device'])))
 
     def on_shutdown(self) -> None:
         self._stop.set()

@@ -14,7 +14,6 @@ method), and on that first sample the passivation force moves by at most ``max_f
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from sensor_msgs.msg import JointState
@@ -23,10 +22,10 @@ from std_srvs.srv import Trigger
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
                                        VARIANTS)
 from edcc_ros.core.records import STATE_FIELDS
-from edcc_ros.core.validation import non_negative
-from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
-                                   observer_qos, ParameterHelper, run, sample_qos,
-                                   stamp_ns, Throttle)
+from edcc_ros.core.validation import non_negative, ParameterError
+from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, MODES, observer_qos,
+                                   run, SampleIntake, sample_qos, stamp_ns, Throttle,
+                                   unlimited_if_zero, user_values)
 
 #: Unmatched messages kept while waiting for their partner; older ones are discarded.
 _PENDING = 64
@@ -37,7 +36,6 @@ class PassivationNode(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('passivation', **kwargs)
-        self._params = ParameterHelper(self, self._validate, self._apply)
         d = self._params.declare
         d('mode', 'lockstep', 'timing mode (selects QoS)', read_only=True, choices=MODES)
         d('joint_name', 'joint', 'joint to control', read_only=True)
@@ -77,16 +75,19 @@ class PassivationNode(GraphNode):
         d('wait_for_subscribers', 0, 'answer samples only once ~/state has this many matched '
           'subscribers (the device re-sends meanwhile), so observers miss nothing',
           read_only=True, low=0, high=100)
-        self._params.start()
-        v = self._params.values
+        v = self._params.start()
         self._wait_for: int = v['wait_for_subscribers']
-        self.pas = Passivator(v['sample_period'], v['method'], v['variant'],
-                              self._make_guards(v), v['memory_resolution'],
-                              v['memory_capacity'], v['command_delay'], v['unanswered'],
-                              v['max_effort'] if v['max_effort'] > 0 else math.inf,
-                              v['prediction'], v['encoder_resolution'],
-                              v['velocity_cutoff_hz'])
+        with user_values():
+            self.pas = Passivator(v['sample_period'], v['method'], v['variant'],
+                                  self._make_guards(v), v['memory_resolution'],
+                                  v['memory_capacity'], v['command_delay'], v['unanswered'],
+                                  unlimited_if_zero(v['max_effort']), v['prediction'],
+                                  v['encoder_resolution'], v['velocity_cutoff_hz'])
         self.joint_name: str = v['joint_name']
+        log = self.get_logger()
+        self._joint_in = SampleIntake(log, 'joint state', ('position', 'velocity', 'effort'),
+                                      self.joint_name)
+        self._env_in = SampleIntake(log, 'environment effort', ('position', 'effort'))
         self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'superseded': 0,
                                         'unmatched': 0}
         self._reject_log = Throttle(1.0)
@@ -105,12 +106,8 @@ class PassivationNode(GraphNode):
                                  observer_qos(v['mode']))
         self.create_subscription(JointState, 'environment/effort', self._on_env, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self._cmd = JointState()
-        self._cmd.name = [self.joint_name]
-        self._cmd.effort = [0.0]
-        self._state = JointState()
-        self._state.name = list(STATE_FIELDS)
-        self._state.position = [0.0] * len(STATE_FIELDS)
+        self._cmd = joint_message([self.joint_name], 'effort')
+        self._state = joint_message(STATE_FIELDS, 'position')
         self._pending_switch = False
         #: joint states observed (every one the device published, unless the link lost some)
         self.observed = 0
@@ -118,15 +115,16 @@ class PassivationNode(GraphNode):
     # -- parameters --------------------------------------------------------------------
     @staticmethod
     def _make_guards(v: dict[str, Any]) -> Guards:
-        cap = v['max_force'] if v['max_force'] > 0 else math.inf
-        return Guards(velocity_threshold=v['velocity_threshold'], max_force=cap)
+        return Guards(velocity_threshold=v['velocity_threshold'],
+                      max_force=unlimited_if_zero(v['max_force']))
 
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name == 'method' and value not in METHODS:
-            raise ValueError(f'unknown method {value!r}; expected one of {", ".join(METHODS)}')
+            raise ParameterError(f'unknown method {value!r}; expected one of '
+                                 f'{", ".join(METHODS)}')
         if name == 'variant' and value not in VARIANTS:
-            raise ValueError(f'unknown variant {value!r}; expected one of '
-                             f'{", ".join(VARIANTS)}')
+            raise ParameterError(f'unknown variant {value!r}; expected one of '
+                                 f'{", ".join(VARIANTS)}')
         if name in ('velocity_threshold', 'max_force'):
             self._make_guards(pending)
         if name in ('encoder_resolution', 'velocity_cutoff_hz'):
@@ -141,7 +139,7 @@ class PassivationNode(GraphNode):
         if 'velocity_threshold' in changes or 'max_force' in changes:
             self.pas.set_guards(self._make_guards(v))
         if 'max_effort' in changes:
-            self.pas.max_effort = v['max_effort'] if v['max_effort'] > 0 else math.inf
+            self.pas.max_effort = unlimited_if_zero(v['max_effort'])
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
         self.pas.reset()
@@ -156,9 +154,7 @@ class PassivationNode(GraphNode):
             self.get_logger().warn(f'dropping {reason} message ({self.dropped[reason]} so far)')
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if (len(msg.position) != 1 or len(msg.velocity) != 1 or len(msg.effort) != 1
-                or not names_joint(msg.name, self.joint_name) or not finite_list(msg.position)
-                or not finite_list(msg.velocity) or not finite_list(msg.effort)):
+        if not self._joint_in.check(msg):
             self._reject('malformed')
             return
         ns = stamp_ns(msg.header.stamp)
@@ -188,8 +184,7 @@ class PassivationNode(GraphNode):
             self._control(ns, msg, env)
 
     def _on_env(self, msg: JointState) -> None:
-        if (len(msg.position) != 1 or len(msg.effort) != 1 or not finite_list(msg.position)
-                or not finite_list(msg.effort)):
+        if not self._env_in.check(msg):
             self._reject('malformed')
             return
         ns = stamp_ns(msg.header.stamp)

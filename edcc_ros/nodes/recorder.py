@@ -30,18 +30,17 @@ import sys
 import time
 from typing import Any, Callable
 
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.task import Future
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterEvent, SetParametersResult)
+from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, ListParameters
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from edcc_ros.bagwrite import FastWriter
-from edcc_ros.nodes.common import GraphNode, run
+from edcc_ros.core.validation import ParameterError
+from edcc_ros.nodes.common import diagnostics, GraphNode, run
 
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness
 from rosbags.interfaces import QosReliability, QosTime
@@ -134,14 +133,14 @@ class Recorder(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
         self._declare()
-        p = self._params
+        p = self._params.start()
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         root = Path(p['output_dir'])
         name = p['bag_name'] or time.strftime('edcc_%Y%m%d_%H%M%S')
         #: The bag, or with splitting the directory that holds the bags ``<name>_<i>``.
         self.path = root / name
         if self.path.exists():
-            raise ValueError(f'output {self.path} exists already; choose another bag_name')
+            raise ParameterError(f'output {self.path} exists already; choose another bag_name')
         self._split = p['max_bag_size'] > 0 or p['max_bag_duration'] > 0.0
         self._index = 0
         self._writer: Writer | None = None
@@ -168,93 +167,60 @@ class Recorder(GraphNode):
         self.create_timer(p['discovery_period'], self._discover)
         self.create_timer(p['flush_period'], self._flush)
         self.create_timer(1.0, self._publish_status)
-        self.add_on_set_parameters_callback(self._on_set)
         self.get_logger().info(f'recording {len(self._topics)} topics into {self.path} '
                                f'({p["storage"]})')
 
     # -- parameters ----------------------------------------------------------------------
 
     def _declare(self) -> None:
-        specs: list[tuple[str, Any, str, bool, tuple[float, float] | None]] = [
-            ('topics', DEFAULT_TOPICS, "topics to record; relative names follow this node's "
-             'namespace; /parameter_events is always added', True, None),
-            ('storage', 'mcap', 'storage plugin: mcap or sqlite3', True, None),
-            ('output_dir', 'bags', 'directory in which the bag directory is created', True,
-             None),
-            ('bag_name', '', 'name of the bag directory (must not exist); empty: '
-             'edcc_YYYYmmdd_HHMMSS', True, None),
-            ('bag_version', 9, 'rosbag2 metadata version (8 or 9)', True, (8, 9)),
-            ('max_bag_size', 0, 'split when the bag file exceeds this size [bytes], checked '
-             'every flush_period; 0: no split', True, (0, 2**62)),
-            ('max_bag_duration', 0.0, 'split after this long [s], checked every flush_period; '
-             '0: no split', True, (0.0, 1e9)),
-            ('flush_period', 1.0, 'make recorded data durable this often [s]: bounds what a '
-             'SIGKILL loses', True, (0.01, 3600.0)),
-            ('reliability', 'auto', 'subscription reliability: auto (reliable if every '
-             'publisher offers reliable, else best effort), reliable or best_effort', True,
-             None),
-            ('queue_depth', 1000, 'history depth of each subscription [messages]', True,
-             (1, 100000)),
-            ('discovery_period', 0.1, 'how often new topics and nodes are looked for [s]',
-             True, (0.01, 60.0)),
-            ('parameter_timeout', 10.0, "how long a new node's parameter services are waited "
-             'for [s]', True, (0.0, 3600.0)),
-            ('drain', True, 'in each message callback, also take what has arrived on the '
-             'other topics (fewer executor wake-ups: less CPU)', True, None),
-            ('duration', 0.0, 'stop and close the bag after this long [s]; 0: until SIGINT '
-             'or SIGTERM', True, (0.0, 1e9)),
-        ]
-        self._params: dict[str, Any] = {}
-        for name, default, text, read_only, rng in specs:
-            desc = ParameterDescriptor(description=text, read_only=read_only)
-            if rng is not None and isinstance(default, int):
-                desc.integer_range = [IntegerRange(from_value=int(rng[0]),
-                                                   to_value=int(rng[1]))]
-            elif rng is not None:
-                desc.floating_point_range = [FloatingPointRange(from_value=rng[0],
-                                                                to_value=rng[1])]
-            value = self.declare_parameter(name, default, desc).value
-            self._params[name] = list(value) if isinstance(default, list) else value
-        for name, value in self._params.items():
-            reason = self._invalid(name, value)
-            if reason:
-                raise ValueError(reason)
+        d = self._params.declare
+        d('topics', DEFAULT_TOPICS, "topics to record; relative names follow this node's "
+          'namespace; /parameter_events is always added', read_only=True)
+        d('storage', 'mcap', 'storage plugin', read_only=True, choices=STORAGES)
+        d('output_dir', 'bags', 'directory in which the bag directory is created',
+          read_only=True)
+        d('bag_name', '', 'name of the bag directory (must not exist); empty: '
+          'edcc_YYYYmmdd_HHMMSS', read_only=True)
+        d('bag_version', 9, 'rosbag2 metadata version (8 or 9)', read_only=True, low=8, high=9)
+        d('max_bag_size', 0, 'split when the bag file exceeds this size [bytes], checked '
+          'every flush_period; 0: no split', read_only=True, low=0, high=2**62)
+        d('max_bag_duration', 0.0, 'split after this long [s], checked every flush_period; '
+          '0: no split', read_only=True, low=0.0, high=1e9)
+        d('flush_period', 1.0, 'make recorded data durable this often [s]: bounds what a '
+          'SIGKILL loses', read_only=True, low=0.01, high=3600.0)
+        d('reliability', 'auto', 'subscription reliability: auto (reliable if every '
+          'publisher offers reliable, else best effort), reliable or best_effort',
+          read_only=True, choices=RELIABILITY)
+        d('queue_depth', 1000, 'history depth of each subscription [messages]', read_only=True,
+          low=1, high=100000)
+        d('discovery_period', 0.1, 'how often new topics and nodes are looked for [s]',
+          read_only=True, low=0.01, high=60.0)
+        d('parameter_timeout', 10.0, "how long a new node's parameter services are waited "
+          'for [s]', read_only=True, low=0.0, high=3600.0)
+        d('drain', True, 'in each message callback, also take what has arrived on the '
+          'other topics (fewer executor wake-ups: less CPU)', read_only=True)
+        d('duration', 0.0, 'stop and close the bag after this long [s]; 0: until SIGINT '
+          'or SIGTERM', read_only=True, low=0.0, high=1e9)
 
-    def _invalid(self, name: str, value: Any) -> str:
-        """Why ``value`` is not acceptable for ``name``, or ''."""
+    def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
+        # Every parameter is read-only (rclpy refuses changes before this runs): these rules
+        # judge the start-up values, and one made writable later.
         if name == 'storage' and value not in STORAGES:
-            return f'storage must be one of {", ".join(STORAGES)}, got {value!r}'
+            raise ParameterError(f'storage must be one of {", ".join(STORAGES)}, got {value!r}')
         if name == 'reliability' and value not in RELIABILITY:
-            return f'reliability must be one of {", ".join(RELIABILITY)}, got {value!r}'
+            raise ParameterError(f'reliability must be one of {", ".join(RELIABILITY)}, '
+                                 f'got {value!r}')
         if name == 'bag_version' and value not in (8, 9):
-            return f'bag_version must be 8 or 9, got {value!r}'
+            raise ParameterError(f'bag_version must be 8 or 9, got {value!r}')
         if name == 'topics' and (not value or any(not t for t in value)):
-            return 'topics must be a non-empty list of topic names'
+            raise ParameterError('topics must be a non-empty list of topic names')
         if name == 'output_dir' and not value:
-            return 'output_dir must not be empty'
+            raise ParameterError('output_dir must not be empty')
         if name in ('max_bag_size', 'max_bag_duration', 'duration', 'parameter_timeout') \
                 and not (value >= 0 and math.isfinite(value)):
-            return f'{name} must be finite and >= 0, got {value!r}'
+            raise ParameterError(f'{name} must be finite and >= 0, got {value!r}')
         if name in ('flush_period', 'discovery_period', 'queue_depth') and not value > 0:
-            return f'{name} must be > 0, got {value!r}'
-        return ''
-
-    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        for prm in params:
-            if prm.name not in self._params:
-                continue
-            if type(prm.value) is not type(self._params[prm.name]):
-                return SetParametersResult(successful=False, reason=(
-                    f'{prm.name} must be of type {type(self._params[prm.name]).__name__}'))
-            reason = self._invalid(prm.name, prm.value)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
-        # Every parameter is read-only (rclpy refuses changes before this runs); the check
-        # stays so that one made writable later is validated.
-        for prm in params:
-            if prm.name in self._params:
-                self._params[prm.name] = prm.value
-        return SetParametersResult(successful=True)
+            raise ParameterError(f'{name} must be > 0, got {value!r}')
 
     # -- bag files -----------------------------------------------------------------------
 
@@ -264,8 +230,8 @@ class Recorder(GraphNode):
     def _open_bag(self) -> None:
         path = self._bag_path()
         path.parent.mkdir(parents=True, exist_ok=True)
-        writer = Writer(path, version=self._params['bag_version'],
-                        storage_plugin=STORAGES[self._params['storage']])
+        writer = Writer(path, version=self._params.values['bag_version'],
+                        storage_plugin=STORAGES[self._params.values['storage']])
         writer.open()
         self._writer = writer
         self._fast = FastWriter(writer)
@@ -306,7 +272,7 @@ class Recorder(GraphNode):
             storage.bio.flush()
         elif hasattr(storage, 'conn'):
             storage.conn.commit()
-        p = self._params
+        p = self._params.values
         if self._split:
             size = os.path.getsize(storage.path)
             if (p['max_bag_size'] and size >= p['max_bag_size']) or (
@@ -354,13 +320,15 @@ class Recorder(GraphNode):
         if topic.name == PARAMETER_EVENTS:
             return self._on_parameter_event
 
+        drain = self._params.values['drain']  # read-only
+
         # The hot path: no logging, no allocation beyond what rclpy and rosbags need.
         def on_message(raw: bytes, info: dict[str, Any]) -> None:
             fast = self._fast
             if fast is not None and topic.conn is not None:
                 fast.write(topic.conn, info['received_timestamp'], raw)
                 topic.count += 1
-                if self._params['drain']:
+                if drain:
                     self._drain(fast)
         return on_message
 
@@ -414,7 +382,8 @@ class Recorder(GraphNode):
         """Subscribe to configured topics that got publishers; query new nodes' parameters."""
         if self.closed:
             return
-        if self._params['duration'] and time.monotonic() - self._t0 >= self._params['duration']:
+        duration = self._params.values['duration']
+        if duration and time.monotonic() - self._t0 >= duration:
             self.finished = True
         for topic in self._topics.values():
             if not topic.subscribed:
@@ -424,7 +393,8 @@ class Recorder(GraphNode):
         for name, ns in self.get_node_names_and_namespaces():
             fqn = ns.rstrip('/') + '/' + name
             if fqn != me and fqn not in self._snapshots:
-                self._snapshots[fqn] = _Snapshot(fqn, now + self._params['parameter_timeout'])
+                self._snapshots[fqn] = _Snapshot(
+                    fqn, now + self._params.values['parameter_timeout'])
         for snap in self._snapshots.values():
             if snap.pending and now - snap.sent_at > QUERY_RETRY_S:
                 snap.pending = False
@@ -457,7 +427,7 @@ class Recorder(GraphNode):
         else:
             msgtype, cls, offered = ('rcl_interfaces/msg/ParameterEvent', ParameterEvent,
                                      [PARAMETER_EVENTS_QOS])
-        mode = self._params['reliability']
+        mode = self._params.values['reliability']
         if mode == 'auto':
             # A reliable reader does not match a best-effort writer; rosbag2 decides alike.
             reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
@@ -469,7 +439,7 @@ class Recorder(GraphNode):
         # sample is lost only when a real-time publisher's history overflows.
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
-            depth=self._params['queue_depth'],
+            depth=self._params.values['queue_depth'],
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
                         else DurabilityPolicy.VOLATILE))
@@ -534,16 +504,13 @@ class Recorder(GraphNode):
     def _publish_status(self) -> None:
         if self.closed:
             return
-        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
-                              message=f'recording into {self.path}')
-        st.values = [KeyValue(key='bag', value=str(self._bag_path()))]
-        st.values += [KeyValue(key=f'messages {t.name}', value=str(t.count))
-                      for t in self._topics.values()]
-        st.values.append(KeyValue(key='parameters of', value=','.join(
-            sorted(s.name for s in self._snapshots.values() if s.done))))
-        msg = DiagnosticArray(status=[st])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self._status_pub.publish(msg)
+        values: dict[str, object] = {'bag': self._bag_path()}
+        values.update((f'messages {t.name}', t.count) for t in self._topics.values())
+        values['parameters of'] = ','.join(
+            sorted(s.name for s in self._snapshots.values() if s.done))
+        self._status_pub.publish(diagnostics(self, self.get_fully_qualified_name(),
+                                             DiagnosticStatus.OK, f'recording into {self.path}',
+                                             values))
 
 
 def main(args: list[str] | None = None) -> int:

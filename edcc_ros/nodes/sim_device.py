@@ -33,7 +33,7 @@ import threading
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from sensor_msgs.msg import JointState
 
@@ -41,9 +41,11 @@ from edcc_ros.core.device.loop import DeviceLoop, LOCKSTEP, NEWEST, StampRing, T
 from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.plants import LinearPlant, PendulumPlant, Plant
 from edcc_ros.core.scenarios import get_scenario, make_setpoint, PLANTS, SCENARIOS, SETPOINTS
-from edcc_ros.nodes.common import (apply_realtime_priority, DIAGNOSTICS_QOS, fed_in_process,
-                                   finite_list, GraphNode, MODES, names_joint, ParameterHelper,
-                                   run, sample_qos, set_stamp, stamp_ns)
+from edcc_ros.core.validation import ParameterError
+from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
+                                   fed_in_process, GraphNode, joint_message, MODES, run,
+                                   SampleIntake, sample_qos, set_stamp, stamp_ns,
+                                   unlimited_if_zero, user_values, zero_if_unlimited)
 from edcc_ros.realtime import freeze_startup_objects
 
 #: Plant parameters of sim_device and the scenario field each defaults from.
@@ -56,16 +58,16 @@ class SimDevice(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sim_device', **kwargs)
-        self._params = ParameterHelper(self, self._validate, self._apply)
         self._declare()
-        self._params.start()
-        v = self._params.values
+        v = self._params.start()
         self.mode: str = v['mode']
         self.dt = 1.0 / v['rate_hz']
-        self.device = self._make_device(v)
+        with user_values():
+            self.device = self._make_device(v)
         self.joint_name: str = v['joint_name']
         self.steps = int(round(v['duration'] / self.dt)) if v['duration'] > 0 else -1
-        self._malformed = 0
+        self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
+                                         self.joint_name, unnamed_ok=True)
         self.diverged = False
         self._limit: float = v['divergence_limit']
         qos = sample_qos(self.mode)
@@ -73,11 +75,7 @@ class SimDevice(GraphNode):
         self._timing_pub = self.create_publisher(DiagnosticArray, '~/timing', DIAGNOSTICS_QOS)
         self._cmd_sub = self.create_subscription(JointState, 'effort_command', self._on_command,
                                                  qos)
-        self._msg = JointState()
-        self._msg.name = [self.joint_name]
-        self._msg.position = [0.0]
-        self._msg.velocity = [0.0]
-        self._msg.effort = [0.0]
+        self._msg = joint_message([self.joint_name], 'position', 'velocity', 'effort')
         # Guards the device loop and the stamps between the executor (commands) and the
         # real-time thread (ticks and steps).
         self._lock = threading.Lock()
@@ -148,7 +146,7 @@ class SimDevice(GraphNode):
               f'sine set-point {key} [m, m, Hz]', read_only=True)
         d('encoder_resolution', sc.resolution, 'encoder resolution [m or rad]; 0 exact',
           read_only=True, low=0.0, high=1.0)
-        d('max_effort', sc.max_effort if math.isfinite(sc.max_effort) else 0.0,
+        d('max_effort', zero_if_unlimited(sc.max_effort),
           'actuator saturation [N or N·m]; 0 for none', read_only=True, low=0.0, high=1e9)
         d('velocity_cutoff_hz', sc.velocity_cutoff_hz, 'velocity low-pass cutoff [Hz]; 0 off',
           read_only=True, low=0.0, high=1e5)
@@ -174,10 +172,10 @@ class SimDevice(GraphNode):
 
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name == 'mode' and value not in MODES:
-            raise ValueError(f'mode must be one of {MODES}, got {value!r}')
+            raise ParameterError(f'mode must be one of {MODES}, got {value!r}')
         if name in ('mode', 'command_delay') and pending['command_delay'] and \
                 pending['mode'] != 'realtime':
-            raise ValueError('command_delay is for real time; lockstep answers every sample')
+            raise ParameterError('command_delay is for real time; lockstep answers every sample')
 
     def _apply(self, changes: dict[str, Any]) -> None:
         if 'resend_timeout' in changes:
@@ -191,7 +189,7 @@ class SimDevice(GraphNode):
     @property
     def bad_commands(self) -> int:
         """Malformed commands, and answers to samples never published."""
-        return self._malformed + self.device.bad
+        return self._commands_in.rejected + self.device.bad
 
     def _make_device(self, v: dict[str, Any]) -> DeviceLoop:
         plant: Plant
@@ -206,7 +204,7 @@ class SimDevice(GraphNode):
         else:
             plant = PendulumPlant(self.dt, position=v['initial_position'],
                                   damping=v['damping'], **{k: v[k] for k in _PENDULUM})
-        cap = v['max_effort'] if v['max_effort'] > 0 else math.inf
+        cap = unlimited_if_zero(v['max_effort'])
         delay = v['command_delay']
         timing = LOCKSTEP if self.mode == 'lockstep' else TIMED if delay else NEWEST
         return DeviceLoop(plant, self.dt, v['encoder_resolution'], cap,
@@ -245,19 +243,11 @@ class SimDevice(GraphNode):
             self._pub.publish(self._msg)
             self._last_publish = time.monotonic()
 
-    def _valid_command(self, msg: JointState) -> float | None:
-        if (len(msg.effort) != 1 or not finite_list(msg.effort)
-                or (msg.name and not names_joint(msg.name, self.joint_name))):
-            self._malformed += 1
-            self.get_logger().warn('dropping malformed effort_command', throttle_duration_sec=1.0)
-            return None
-        return float(msg.effort[0])
-
     def _on_command(self, msg: JointState) -> None:
         arrival = time.time_ns()
-        effort = self._valid_command(msg)
-        if effort is None:
+        if not self._commands_in.accept(msg):
             return
+        effort = float(msg.effort[0])
         ns = stamp_ns(msg.header.stamp)
         if self.mode == 'realtime':
             i = self._latency_n
@@ -363,15 +353,11 @@ class SimDevice(GraphNode):
         return t
 
     def _publish_timing(self, final: bool = False) -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        st = DiagnosticStatus(name='sim_device: timing', hardware_id='sim_device')
         t = self.timing(final)
-        st.level = DiagnosticStatus.OK if t['late_commands'] == 0 else DiagnosticStatus.WARN
-        st.message = f'{t["late_commands"]} late, {t["missing_commands"]} missing'
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in t.items()]
-        arr.status = [st]
-        self._timing_pub.publish(arr)
+        level = DiagnosticStatus.OK if t['late_commands'] == 0 else DiagnosticStatus.WARN
+        self._timing_pub.publish(diagnostics(
+            self, 'sim_device: timing', level,
+            f'{t["late_commands"]} late, {t["missing_commands"]} missing', t, 'sim_device'))
 
     def on_shutdown(self) -> None:
         self.finished = True

@@ -15,8 +15,9 @@ from typing import Any
 from sensor_msgs.msg import JointState
 
 from edcc_ros.core.environments import make_environment, REGISTRY
-from edcc_ros.nodes.common import (copy_stamp, finite_list, GraphNode, MODES, names_joint,
-                                   ParameterHelper, run, sample_qos)
+from edcc_ros.core.validation import ParameterError
+from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, MODES, run,
+                                   SampleIntake, sample_qos)
 
 
 class VirtualEnvironment(GraphNode):
@@ -24,7 +25,6 @@ class VirtualEnvironment(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('virtual_environment', **kwargs)
-        self._params = ParameterHelper(self, self._validate, self._apply)
         d = self._params.declare
         d('mode', 'lockstep', 'timing mode (selects QoS)', read_only=True, choices=MODES)
         d('joint_name', 'joint', 'joint to answer', read_only=True)
@@ -33,17 +33,22 @@ class VirtualEnvironment(GraphNode):
         for kind, cls in REGISTRY.items():
             for name, (default, desc) in cls.PARAMETERS.items():
                 d(f'{kind}.{name}', float(default), desc)
-        self._params.start()
-        self.env = self._build(self._params.values)
-        self.dropped = 0
-        self.joint_name: str = self._params.values['joint_name']
-        qos = sample_qos(self._params.values['mode'])
+        v = self._params.start()
+        self.env = self._build(v)
+        #: joint states the environment law answered with a non-finite force
+        self.unanswerable = 0
+        self.joint_name: str = v['joint_name']
+        self._joint_in = SampleIntake(self.get_logger(), 'joint state', ('position', 'velocity'),
+                                      self.joint_name)
+        qos = sample_qos(v['mode'])
         self._pub = self.create_publisher(JointState, 'environment/effort', qos)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, qos)
-        self._msg = JointState()
-        self._msg.name = [self.joint_name]
-        self._msg.position = [0.0]
-        self._msg.effort = [0.0]
+        self._msg = joint_message([self.joint_name], 'position', 'effort')
+
+    @property
+    def dropped(self) -> int:
+        """Joint states not answered: malformed, or the force they gave was not finite."""
+        return self._joint_in.rejected + self.unanswerable
 
     @staticmethod
     def _build(values: dict[str, Any]) -> Any:
@@ -53,8 +58,8 @@ class VirtualEnvironment(GraphNode):
 
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name == 'environment' and value not in REGISTRY:
-            raise ValueError(f'unknown environment {value!r}; expected one of '
-                             f'{", ".join(REGISTRY)}')
+            raise ParameterError(f'unknown environment {value!r}; expected one of '
+                                 f'{", ".join(REGISTRY)}')
         if name == 'surface' or '.' in name:
             self._build(pending)  # raises ValueError naming the bad value
 
@@ -64,16 +69,12 @@ class VirtualEnvironment(GraphNode):
         self.env = self._build(pending)
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if (len(msg.position) != 1 or len(msg.velocity) != 1
-                or not finite_list(msg.position) or not finite_list(msg.velocity)
-                or not names_joint(msg.name, self.joint_name)):
-            self.dropped += 1
-            self.get_logger().warn('dropping malformed joint state', throttle_duration_sec=1.0)
+        if not self._joint_in.accept(msg):
             return
         env = self.env
         fc = env.force(msg.position[0], msg.velocity[0])
         if not math.isfinite(fc):
-            self.dropped += 1
+            self.unanswerable += 1
             return
         out = self._msg
         copy_stamp(out.header.stamp, msg.header.stamp)
