@@ -153,7 +153,6 @@ def test_dds_copies_leave_after_the_command_and_only_for_a_reader(context, monke
     reader.destroy_node()
 
 
-@pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
 def joint_state_stamps(bag):
     """The header stamps [ns] of every JointState topic of ``bag``, in the bag's order."""
     stamps = {}
@@ -165,6 +164,7 @@ def joint_state_stamps(bag):
     return stamps
 
 
+@pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
 def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_everything(
         tmp_path, method):
     metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', method,
