@@ -279,7 +279,7 @@ def test_rule_4_is_off_on_a_host_that_may_leave_samples_unanswered():
 
 
 def test_stalling_host_with_device_aware_passivation_stays_within_the_emulator_bound(capsys):
-    """core/stalls.py's model of the emulator test: timed commands (d = 2), a host that
+    """analysis/stalls.py's model of the emulator test: timed commands (d = 2), a host that
     stalls (3 % of samples start a stall of 1-6 samples, zero force meanwhile). Over 10 seeds,
     every exit of the device-aware EDCC above -F q (d + 1)(d + 4) = -5.5 mJ, the bound the
     emulator test asserts."""

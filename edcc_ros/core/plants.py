@@ -34,7 +34,9 @@ from typing import Callable, ClassVar, Mapping, TypeVar
 
 import numpy as np
 
-from edcc_ros.core.device.loop import DeviceLoop, quantize as quantize, saturate as saturate
+# quantize and saturate: re-exported, the plant models' public helpers.
+from edcc_ros.core.device.loop import (DeviceLoop, quantize as quantize,  # noqa: F401
+                                       saturate as saturate)
 from edcc_ros.core.validation import choice, finite, non_negative, ParameterError, positive
 
 #: A hand set-point trajectory: time [s] -> (position [m or rad], velocity [m/s or rad/s]).

@@ -19,7 +19,6 @@ import time
 from typing import Sequence
 
 from edcc_ros.core.scenarios import SCENARIOS
-from edcc_ros.core.validation import ParameterError
 from edcc_ros.drivers.emulator import driver_parameters, save_record, scenario_emulator
 from edcc_ros.drivers.emulator import write_log
 from edcc_ros.runtime.realtime import apply_realtime_priority
