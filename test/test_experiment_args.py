@@ -1,5 +1,6 @@
 """run_experiment's command line, without starting anything (no rclpy, no processes)."""
 
+import shlex
 import subprocess
 import sys
 
@@ -54,38 +55,41 @@ def test_groups_are_placed_as_given_and_the_rest_alone(tmp_path):
                                                      ['virtual_environment']]
 
 
-# The table of bad arguments in docs/running.md (run_experiment): every row, and the word the
-# one-line error must name.
-BAD = [
-    (['--param', 'recorder:storage=mcap'], 'unknown node'),
-    (['--param', 'device_driver:port=/dev/x'], 'unknown node'),          # not in a sim run
-    (['--device', 'emulator', '--param', 'sim_device:mass=1.0'], 'unknown node'),
-    (['--param', 'passivation:gain=1.0'], "no parameter 'gain'"),
-    (['--param', 'passivation:max_force=big'], 'is a double'),
-    (['--param', 'passivation:method=1'], 'is a string'),
-    (['--param', 'passivation:method=pid'], 'must be one of'),
-    (['--param', 'passivation:method'], 'NODE:NAME=VALUE'),
-    (['--param', 'passivation:mode=realtime'], 'set for every node by --mode'),
-    (['--method', 'edcc', '--param', 'passivation:method=tdpa'], 'conflicts'),
-    (['--duration', '-1'], '--duration'),
-    (['--duration', '0'], '--duration'),
-    (['--duration', 'inf'], '--duration'),
-    (['--duration', 'soon'], '--duration'),
-    (['--timeout', '0'], '--timeout'),
-    (['--device', 'serial'], 'needs --port'),
-    (['--port', '/dev/ttyACM0'], '--port is for --device serial'),
-    (['--enable'], '--enable is for --device serial'),
-    (['--device', 'emulator', '--mode', 'lockstep'], 'conflicts with --device'),
-    (['--device', 'emulator', '--composed'], '--composed'),
-    (['--composed', '--group', 'passivation,sim_device'], 'conflict'),
-    (['--group', 'passivation,recorder'], 'unknown or repeated'),
-    (['--group', 'passivation', '--group', 'passivation'], 'unknown or repeated'),
-    (['--command-delay', '99', '--mode', 'realtime'], '--command-delay'),
-    (['--command-delay', '2'], 'for --mode realtime'),
-    (['--mode', 'fast'], '--mode'),
-    (['--scenario', 'moon'], '--scenario'),
-    (['--bogus'], '--bogus'),
-]
+# The table of bad arguments in docs/running.md (run_experiment), one per line: the arguments,
+# then after '->' the words the one-line error must name. `--param device_driver:...` is an
+# unknown node because a simulated run has no driver.
+BAD_TABLE = """
+--param recorder:storage=mcap                  -> unknown node
+--param device_driver:port=/dev/x              -> unknown node
+--device emulator --param sim_device:mass=1.0  -> unknown node
+--param passivation:gain=1.0                   -> no parameter 'gain'
+--param passivation:max_force=big              -> is a double
+--param passivation:method=1                   -> is a string
+--param passivation:method=pid                 -> must be one of
+--param passivation:method                     -> NODE:NAME=VALUE
+--param passivation:mode=realtime              -> set for every node by --mode
+--method edcc --param passivation:method=tdpa  -> conflicts
+--duration -1                                  -> --duration
+--duration 0                                   -> --duration
+--duration inf                                 -> --duration
+--duration soon                                -> --duration
+--timeout 0                                    -> --timeout
+--device serial                                -> needs --port
+--port /dev/ttyACM0                            -> --port is for --device serial
+--enable                                       -> --enable is for --device serial
+--device emulator --mode lockstep              -> conflicts with --device
+--device emulator --composed                   -> --composed
+--composed --group passivation,sim_device      -> conflict
+--group passivation,recorder                   -> unknown or repeated
+--group passivation --group passivation        -> unknown or repeated
+--command-delay 99 --mode realtime             -> --command-delay
+--command-delay 2                              -> for --mode realtime
+--mode fast                                    -> --mode
+--scenario moon                                -> --scenario
+--bogus                                        -> --bogus
+"""
+BAD = [(shlex.split(argv), names.strip())
+       for argv, names in (row.split('->') for row in BAD_TABLE.strip().splitlines())]
 
 
 @pytest.mark.parametrize('argv,names', BAD, ids=[' '.join(a) for a, _ in BAD])

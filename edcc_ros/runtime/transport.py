@@ -29,6 +29,7 @@ intra_process_manager.hpp), reduced to what a Python graph needs (docs/inprocess
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 from queue import SimpleQueue
 import os
 import threading
@@ -88,21 +89,18 @@ class _Topic:
         self.delivered = 0
 
 
+@dataclass(slots=True, eq=False)
 class InProcessSubscription:
     """A subscription as the registry knows it: its callback and, while it needs one, its
     DDS reader."""
 
-    __slots__ = ('node', 'msg_type', 'callback', 'dds', 'topic', 'make_dds')
-
-    def __init__(self, node: Any, msg_type: Any, callback: Callable[[Any], None],
-                 dds: Any, topic: str, make_dds: Callable[..., Any]) -> None:
-        self.node = node
-        self.msg_type = msg_type
-        self.callback = callback
-        self.dds = dds
-        self.topic = topic
-        #: ``make_dds()`` creates its DDS reader; ``make_dds(raw_callback)`` a raw one
-        self.make_dds = make_dds
+    node: Any
+    msg_type: Any
+    callback: Callable[[Any], None]
+    dds: Any
+    topic: str
+    #: ``make_dds()`` creates its DDS reader; ``make_dds(raw_callback)`` a raw one
+    make_dds: Callable[..., Any]
 
 
 class Registry:
