@@ -26,21 +26,16 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 import math
-from typing import ClassVar, Mapping, Sequence, TypeVar
+from typing import ClassVar, Mapping, Sequence
 
+from edcc_ros.core.registry import Registry
 from edcc_ros.core.validation import finite, non_negative, ParameterError
 
-REGISTRY: dict[str, type['CartesianEnvironment']] = {}
-
-_E = TypeVar('_E', bound='CartesianEnvironment')
-
-
-def register(cls: type[_E]) -> type[_E]:
-    """Class decorator that makes a Cartesian environment available by its ``kind``."""
-    if cls.kind in REGISTRY:
-        raise ValueError(f'Cartesian environment kind {cls.kind!r} registered twice')
-    REGISTRY[cls.kind] = cls
-    return cls
+#: kind -> environment class, in registration order.
+REGISTRY: Registry[str, type['CartesianEnvironment']] = Registry(
+    'Cartesian environment', lambda cls: cls.kind)
+#: Class decorator that makes a Cartesian environment available by its ``kind``.
+register = REGISTRY.register
 
 
 class Contact:
@@ -283,9 +278,4 @@ class Corner(CartesianEnvironment):
 def make_cartesian_environment(kind: str, dim: int = 3,
                                **params: float) -> CartesianEnvironment:
     """Build a registered Cartesian environment by ``kind``, with a clear error if unknown."""
-    try:
-        cls = REGISTRY[kind]
-    except KeyError:
-        raise ParameterError(f'unknown Cartesian environment {kind!r}; expected one of '
-                             f'{", ".join(sorted(REGISTRY))}') from None
-    return cls(dim, **params)
+    return REGISTRY.lookup(kind)(dim, **params)

@@ -51,16 +51,22 @@ caller's sequences, outputs written into preallocated lists (``force``,
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 import math
-from typing import Sequence
+from typing import ClassVar, Sequence, TypeVar
 
 from edcc_ros.core.memory import ErrorEnergyMemory
 from edcc_ros.core.passivation import Guards, Passivator, VARIANTS
+from edcc_ros.core.registry import Registry
 from edcc_ros.core.validation import (choice, non_negative, ParameterError, positive,
                                       positive_or_inf)
 
-NDOF_METHODS = ('none', 'tdpa', 'edcc_axis', 'edcc_normal')
+#: How the displacement over the coming sample is predicted (docs/multidof.md, "Why the
+#: constant-velocity prediction loses energy"): ``velocity`` is eq. 8, ``model`` adds the
+#: acceleration of the forces held over the last samples and the deceleration the new force
+#: itself causes, from the joint inertia.
+PREDICTIONS = ('velocity', 'model')
 
 
 @dataclass(frozen=True)
@@ -73,9 +79,8 @@ class NdGuards:
         [N·s/m or N·m·s/rad]; inf for none. A force held over one sample against a mass m
         moving at v absorbs ``f v dt - f^2 dt^2 / (2 m)``: most (m v^2 / 2) at ``f = m v /
         dt`` and *less than nothing* beyond ``2 m v / dt``, where it reverses the motion
-        within the sample. ``m / dt`` (the device's mass along the damped direction over the
-        sample time) is therefore the largest useful value; sai2-primitives caps its
-        damping coefficient the same way.
+        within the sample. With ``prediction='model'`` the controller sizes f_d with that
+        quadratic itself and this cap is a user limit only.
     """
 
     velocity_threshold: float = 1e-4
@@ -93,7 +98,297 @@ class NdGuards:
         return Guards(self.velocity_threshold, self.max_force)
 
 
-_NONE, _TDPA, _AXIS, _NORMAL = range(4)
+def _clip(value: float, cap: float) -> float:
+    """``value`` limited to ``[-cap, cap]``."""
+    if value > cap:
+        return cap
+    if value < -cap:
+        return -cap
+    return value
+
+
+def _smallest_root(deficit: float, gain: float, curvature: float) -> tuple[float, bool]:
+    """The ``alpha`` of smallest magnitude with ``gain alpha - curvature alpha^2 = deficit``.
+
+    The energy a held correction ``alpha u`` adds over the sample is concave in alpha
+    (docs/multidof.md): ``gain = u . d0 - f_c . W u``, ``curvature = u . W u >= 0``. If the
+    deficit is more than the most it can add, ``gain^2 / (4 curvature)``, the maximiser
+    ``gain / (2 curvature)`` is returned and the flag is True (the rest is left to the next
+    sample); a larger alpha would absorb less. ``curvature = 0`` is eq. 10.
+    """
+    if curvature == 0.0:
+        return deficit / gain, False
+    disc = gain * gain - 4.0 * curvature * deficit
+    if disc < 0.0:
+        return gain / (2.0 * curvature), True
+    # 2 D / (B + sign(B) sqrt(disc)): the root nearer zero, without cancellation.
+    return 2.0 * deficit / (gain + math.copysign(math.sqrt(disc), gain)), False
+
+
+class NdMethod(ABC):
+    """One N-DOF passivation method: how f_d[k] follows from the observed sample.
+
+    :class:`MultiDofPassivator` binds :meth:`control` once, when it is built, and calls it
+    every sample after the observer: no lookup by name in the hot path. Register a subclass
+    with :func:`register_nd_method` and it is available by ``name`` (:func:`nd_method_names`,
+    ``simulate_nd``, ``reproduce_multidof``).
+    """
+
+    __slots__ = ()
+    name: ClassVar[str]
+    #: False for a method that writes ``pas.force`` itself (``edcc_axis``); True: the
+    #: passivator sets ``force = f_c + passivation_force`` after :meth:`control`.
+    adds_to_fc: ClassVar[bool] = True
+
+    @abstractmethod
+    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
+                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
+                reference: Sequence[float], depth: Sequence[float],
+                gradient: Sequence[Sequence[float]],
+                face_force: Sequence[Sequence[float]]) -> None:
+        """Write f_d[k] into ``pas.passivation_force`` (zeroed before the call when
+        ``adds_to_fc``); ``work`` is the observer's increment of this sample,
+        ``pas.predicted_displacement`` the displacement predicted without f_d."""
+
+
+#: name -> method class, in registration order (which is the order of :data:`NDOF_METHODS`).
+NDOF_REGISTRY: Registry[str, type[NdMethod]] = Registry('N-DOF method', lambda cls: cls.name)
+_M = TypeVar('_M', bound=NdMethod)
+
+
+def register_nd_method(cls: type[_M]) -> type[_M]:
+    """Class decorator that makes an N-DOF method available by its ``name``."""
+    return NDOF_REGISTRY.register(cls)
+
+
+def nd_method_names() -> tuple[str, ...]:
+    """Every registered N-DOF method, in registration order."""
+    return tuple(NDOF_REGISTRY)
+
+
+@register_nd_method
+class NdNone(NdMethod):
+    """``none``: f = f_c; the observer runs."""
+
+    name = 'none'
+
+    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
+                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
+                reference: Sequence[float], depth: Sequence[float],
+                gradient: Sequence[Sequence[float]],
+                face_force: Sequence[Sequence[float]]) -> None:
+        return None
+
+
+@register_nd_method
+class NdTdpa(NdMethod):
+    """``tdpa``: damping along the (predicted) velocity, sized so that E_pred = 0."""
+
+    name = 'tdpa'
+
+    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
+                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
+                reference: Sequence[float], depth: Sequence[float],
+                gradient: Sequence[Sequence[float]],
+                face_force: Sequence[Sequence[float]]) -> None:
+        dt, n = pas.dt, pas.joints
+        d0 = pas.predicted_displacement
+        pas.reference_energy[0] = 0.0
+        model = pas.model
+        # The damping acts along the predicted velocity: d0 / dt, which is qd under
+        # 'velocity'.
+        u = pas._direction
+        e_pred = pas.energy
+        speed2 = 0.0
+        for j in range(n):
+            v = d0[j] / dt if model else qd[j]
+            u[j] = v
+            e_pred += fc[j] * d0[j]
+            speed2 += v * v
+        if e_pred >= 0.0:
+            return
+        speed = math.sqrt(speed2)
+        guards = pas.guards
+        if speed < guards.velocity_threshold or speed == 0.0:
+            pas.velocity_guard_count += 1
+            return
+        w = pas._w
+        if model:
+            gain = curvature = 0.0
+            for j in range(n):
+                gain += u[j] * d0[j] - fc[j] * w[j] * u[j]
+                curvature += w[j] * u[j] * u[j]
+            if gain <= 0.0:
+                # The force already held reverses the motion within the sample: damping
+                # along it can only absorb less.
+                pas.damping_guard_count += 1
+                return
+            alpha, limited = _smallest_root(-e_pred, gain, curvature)
+            pas.damping_guard_count += limited
+        else:
+            alpha = -e_pred / (speed2 * dt)
+        if alpha > guards.max_damping:
+            alpha = guards.max_damping
+            pas.damping_guard_count += 1
+        if alpha * speed > guards.max_force:
+            alpha = guards.max_force / speed
+            pas.force_guard_count += 1
+        fd = pas.passivation_force
+        for j in range(n):
+            fd[j] = alpha * u[j]
+        pas.passivation_count += 1
+
+
+@register_nd_method
+class NdEdccAxis(NdMethod):
+    """``edcc_axis``: one 1-DOF EDCC per joint, damping along that joint alone."""
+
+    name = 'edcc_axis'
+    adds_to_fc = False
+
+    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
+                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
+                reference: Sequence[float], depth: Sequence[float],
+                gradient: Sequence[Sequence[float]],
+                face_force: Sequence[Sequence[float]]) -> None:
+        if len(reference) != pas.joints:
+            raise ParameterError(f'edcc_axis needs a reference for each of the {pas.joints} '
+                                 f'joints, got {len(reference)}')
+        engaged = False
+        b_max = pas.guards.max_damping
+        for j, p in enumerate(pas.axes):
+            f = p.step(q[j], qd[j], reference[j], fc[j], applied_prev[j])
+            fd = p.passivation_force
+            capped = _clip(fd, b_max * abs(qd[j]))
+            if capped != fd:
+                fd = capped
+                f = fc[j] + fd
+                pas.damping_guard_count += 1
+            pas.force[j] = f
+            pas.passivation_force[j] = fd
+            pas.axis_energy[j] = p.energy
+            engaged = engaged or fd != 0.0
+        pas.velocity_guard_count = sum(p.velocity_guard_count for p in pas.axes)
+        pas.force_guard_count = sum(p.force_guard_count for p in pas.axes)
+        if engaged:
+            pas.passivation_count += 1
+
+
+@register_nd_method
+class NdEdccNormal(NdMethod):
+    """``edcc_normal``: a memory per contact face keyed on its depth, damping along its
+    normal only."""
+
+    name = 'edcc_normal'
+
+    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
+                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
+                reference: Sequence[float], depth: Sequence[float],
+                gradient: Sequence[Sequence[float]],
+                face_force: Sequence[Sequence[float]]) -> None:
+        faces, n, dt = pas.faces, pas.joints, pas.dt
+        if len(depth) != faces or len(gradient) != faces:
+            raise ParameterError(f'edcc_normal needs depth and gradient for each of its '
+                                 f'{faces} faces, got {len(depth)} and {len(gradient)}')
+        several = faces > 1
+        if several and len(face_force) != faces:
+            raise ParameterError(f'edcc_normal with {faces} faces needs the force of each')
+        energies = pas.face_energy
+        if not first:
+            self._credit(pas, work, energies, several)
+        guards = pas.guards
+        fd = pas.passivation_force
+        d0, w, model = pas.predicted_displacement, pas._w, pas.model
+        variant = pas.variant
+        deepest, deepest_p = 0, -math.inf
+        engaged = False
+        for i in range(faces):
+            p = depth[i]
+            if p > deepest_p:
+                deepest, deepest_p = i, p
+            g = gradient[i]
+            share = face_force[i] if several else fc
+            energy = energies[i]
+            error = -p
+            memory = pas.memories[i]
+            memory.record(error, energy)
+            # The displacement predicted with the corrections of the faces before this one.
+            pdot_dt = 0.0
+            e_pred_energy = energy
+            gain_w = curvature = 0.0
+            for j in range(n):
+                d = d0[j] - w[j] * fd[j]
+                pdot_dt += g[j] * d
+                e_pred_energy += share[j] * d
+                gain_w += share[j] * w[j] * g[j]
+                curvature += w[j] * g[j] * g[j]
+            e_pred = error - pdot_dt
+            ref = memory.lookup(e_pred)
+            if variant == 'passive':
+                ref = max(ref, 0.0) if memory.last_revisit else 0.0
+                violated = e_pred_energy < ref
+            elif variant == 'strict':
+                violated = memory.last_revisit and e_pred_energy != ref
+            else:
+                violated = memory.last_revisit and e_pred_energy < ref
+            pas.reference_energy[i] = ref
+            alpha = 0.0
+            if violated:
+                # Sliding at constant depth has no normal rate at all: nothing to damp along.
+                if pdot_dt == 0.0 or abs(pdot_dt) < guards.velocity_threshold * dt:
+                    pas.velocity_guard_count += 1
+                elif model:
+                    gain = pdot_dt - gain_w
+                    if gain == 0.0:
+                        pas.damping_guard_count += 1
+                    else:
+                        alpha, limited = _smallest_root(ref - e_pred_energy, gain, curvature)
+                        pas.damping_guard_count += limited
+                else:
+                    alpha = -(e_pred_energy - ref) / pdot_dt
+                if alpha != 0.0:
+                    capped = _clip(alpha, guards.max_damping * abs(pdot_dt) / dt)
+                    pas.damping_guard_count += capped != alpha
+                    alpha = _clip(capped, guards.max_force)
+                    pas.force_guard_count += alpha != capped
+            if alpha != 0.0:
+                engaged = True
+                for j in range(n):
+                    fd[j] += alpha * g[j]
+            if several:
+                phi = pas._phi_prev[i]
+                for j in range(n):
+                    phi[j] = share[j] + alpha * g[j]
+        pas._deepest_prev = deepest
+        if engaged:
+            pas.passivation_count += 1
+
+    @staticmethod
+    def _credit(pas: MultiDofPassivator, work: float, energies: list[float],
+                several: bool) -> None:
+        """Add the observed work to the face energies."""
+        if not several:
+            energies[0] += work
+            return
+        # Each face gets the work of the force commanded along it; the rest of the applied
+        # work (saturation) goes to the face that was deepest, so the face energies sum to E.
+        rest = work
+        deepest = pas._deepest_prev
+        dq = pas._dq
+        for i in range(pas.faces):
+            if i == deepest:
+                continue
+            w = 0.0
+            phi = pas._phi_prev[i]
+            for j in range(pas.joints):
+                w += phi[j] * dq[j]
+            energies[i] += w
+            rest -= w
+        energies[deepest] += rest
+
+
+#: The methods registered here (:func:`nd_method_names` also lists those registered later).
+NDOF_METHODS = nd_method_names()
 
 
 class MultiDofPassivator:
@@ -106,13 +401,23 @@ class MultiDofPassivator:
     ``axis_energy``           per joint, E_j[k] (``edcc_axis``) [J]
     ``force``                 f[k] per joint [N or N·m] (the list :meth:`step` returns)
     ``passivation_force``     f_d[k] per joint [N or N·m]
+    ``predicted_displacement``  per joint, q[k+1] - q[k] as predicted without f_d [m or rad]
     ``velocity_guard_count``, ``force_guard_count``, ``passivation_count``: as in 1 DOF
-    ``damping_guard_count``   samples (per axis or face) where ``max_damping`` limited f_d
+    ``damping_guard_count``   samples (per axis or face) where ``max_damping``, or under
+                              ``prediction='model'`` the most a held force can absorb,
+                              limited f_d
+    ``rule``                  the :class:`NdMethod` in effect (its ``control`` bound once)
+
+    :param inertia: per joint, the device's joint-space inertia [kg or kg·m^2] (diagonal);
+        needed by ``prediction='model'``.
+    :param prediction: one of :data:`PREDICTIONS`; ``velocity`` (eq. 8) by default.
     """
 
     def __init__(self, dt: float, joints: int, method: str = 'edcc_normal',
                  variant: str = 'dissipative', guards: NdGuards | None = None, faces: int = 1,
-                 memory_resolution: float = 0.0, memory_capacity: int = 1_000_000) -> None:
+                 memory_resolution: float = 0.0, memory_capacity: int = 1_000_000,
+                 inertia: Sequence[float] | None = None,
+                 prediction: str = 'velocity') -> None:
         self.dt = positive('time step dt', dt)
         if not 1 <= joints <= 16:
             raise ParameterError(f'joints must be 1..16, got {joints!r}')
@@ -120,13 +425,28 @@ class MultiDofPassivator:
             raise ParameterError(f'faces must be 1..8, got {faces!r}')
         self.joints = int(joints)
         self.faces = int(faces)
-        self.method = choice('N-DOF method', method, NDOF_METHODS)
+        self.method = choice('N-DOF method', method, nd_method_names())
         self.variant = choice('variant', variant, VARIANTS)
-        self._mode = NDOF_METHODS.index(self.method)
-        self.guards = guards if guards is not None else NdGuards()
+        self.prediction = choice('prediction', prediction, PREDICTIONS)
+        self.model = self.prediction == 'model'
         n, m = self.joints, self.faces
+        if self.model:
+            if inertia is None or len(inertia) != n:
+                raise ParameterError(f"prediction 'model' needs the inertia of each of the {n} "
+                                     f'joints, got {inertia!r}')
+            self.inertia = [positive(f'inertia[{j}]', float(v)) for j, v in enumerate(inertia)]
+        else:
+            self.inertia = [math.inf] * n
+        # W = dt^2 / (2 I): the displacement a unit force held over one sample causes.
+        self._w = [dt * dt / (2.0 * i) for i in self.inertia]
+        self.guards = guards if guards is not None else NdGuards()
+        self.rule = NDOF_REGISTRY.lookup(self.method)()
+        self._control = self.rule.control
+        self._adds = self.rule.adds_to_fc
         self.force = [0.0] * n
         self.passivation_force = [0.0] * n
+        self.predicted_displacement = [0.0] * n
+        self._direction = [0.0] * n
         self.axis_energy = [0.0] * n
         self.face_energy = [0.0] * m
         self.reference_energy = [math.nan] * m
@@ -136,6 +456,8 @@ class MultiDofPassivator:
                          for _ in range(m)]
         self._q_prev = [0.0] * n
         self._dq = [0.0] * n
+        self._dq_prev = [0.0] * n
+        self._applied_prev2 = [0.0] * n
         self._phi_prev = [[0.0] * n for _ in range(m)]
         self._deepest_prev = 0
         self.reset()
@@ -148,7 +470,9 @@ class MultiDofPassivator:
         self.force_guard_count = 0
         self.damping_guard_count = 0
         self.passivation_count = 0
-        for lst in (self.force, self.passivation_force, self.axis_energy, self.face_energy):
+        for lst in (self.force, self.passivation_force, self.axis_energy, self.face_energy,
+                    self.predicted_displacement, self._dq, self._dq_prev,
+                    self._applied_prev2):
             for i in range(len(lst)):
                 lst[i] = 0.0
         for i in range(self.faces):
@@ -187,174 +511,44 @@ class MultiDofPassivator:
                                  f'qd={qd[j]!r}, fc={fc[j]!r}, applied={applied_prev[j]!r}')
         first = self.steps == 0
         work = 0.0
-        q_prev, dq = self._q_prev, self._dq
+        q_prev, dq, dq_prev = self._q_prev, self._dq, self._dq_prev
         if not first:
             for j in range(n):
                 d = q[j] - q_prev[j]
+                dq_prev[j] = dq[j]
                 dq[j] = d
                 work += applied_prev[j] * d
             self.energy += work
         for j in range(n):
             q_prev[j] = q[j]
+        self._predict(qd, fc, applied_prev)
         self.steps += 1
-        mode = self._mode
-        force, fd = self.force, self.passivation_force
-        if mode == _AXIS:
-            self._step_axes(q, qd, fc, applied_prev, reference)
-        else:
+        fd = self.passivation_force
+        if self._adds:
             for j in range(n):
                 fd[j] = 0.0
-            if mode == _TDPA:
-                self._step_tdpa(qd, fc)
-            elif mode == _NORMAL:
-                self._step_normal(q, qd, fc, work, first, depth, gradient, face_force)
+        self._control(self, q, qd, fc, applied_prev, work, first, reference, depth, gradient,
+                      face_force)
+        if self._adds:
+            force = self.force
             for j in range(n):
                 force[j] = fc[j] + fd[j]
-        return force
+        return self.force
 
-    def _step_axes(self, q: Sequence[float], qd: Sequence[float], fc: Sequence[float],
-                   applied_prev: Sequence[float], reference: Sequence[float]) -> None:
-        if len(reference) != self.joints:
-            raise ParameterError(f'edcc_axis needs a reference for each of the {self.joints} '
-                                 f'joints, got {len(reference)}')
-        engaged = False
-        b_max = self.guards.max_damping
-        for j, p in enumerate(self.axes):
-            f = p.step(q[j], qd[j], reference[j], fc[j], applied_prev[j])
-            fd = p.passivation_force
-            cap = b_max * abs(qd[j])
-            if fd > cap or fd < -cap:
-                fd = cap if fd > 0.0 else -cap
-                f = fc[j] + fd
-                self.damping_guard_count += 1
-            self.force[j] = f
-            self.passivation_force[j] = fd
-            self.axis_energy[j] = p.energy
-            engaged = engaged or fd != 0.0
-        self.velocity_guard_count = sum(p.velocity_guard_count for p in self.axes)
-        self.force_guard_count = sum(p.force_guard_count for p in self.axes)
-        if engaged:
-            self.passivation_count += 1
-
-    def _step_tdpa(self, qd: Sequence[float], fc: Sequence[float]) -> None:
-        dt = self.dt
-        e_pred = self.energy
-        speed2 = 0.0
+    def _predict(self, qd: Sequence[float], fc: Sequence[float],
+                 applied_prev: Sequence[float]) -> None:
+        """The displacement over [k, k+1] without f_d: ``qd dt`` (eq. 8), or under
+        ``model``, for joint inertia I and the forces f applied over each sample,
+        ``2 dq[k] - dq[k-1] + (f[k-2] - f_c[k]) dt^2 / (2 I)`` (exact for a mass under
+        held forces and a constant hand; docs/multidof.md)."""
+        d0, dt = self.predicted_displacement, self.dt
+        prev2 = self._applied_prev2
+        if self.model and self.steps >= 2:
+            w, dq, dq_prev = self._w, self._dq, self._dq_prev
+            for j in range(self.joints):
+                d0[j] = 2.0 * dq[j] - dq_prev[j] + (prev2[j] - fc[j]) * w[j]
+        else:
+            for j in range(self.joints):
+                d0[j] = qd[j] * dt
         for j in range(self.joints):
-            v = qd[j]
-            e_pred += fc[j] * (v * dt)
-            speed2 += v * v
-        self.reference_energy[0] = 0.0
-        if e_pred >= 0.0:
-            return
-        speed = math.sqrt(speed2)
-        guards = self.guards
-        if speed < guards.velocity_threshold or speed == 0.0:
-            self.velocity_guard_count += 1
-            return
-        alpha = -e_pred / (speed2 * dt)
-        if alpha > guards.max_damping:
-            alpha = guards.max_damping
-            self.damping_guard_count += 1
-        if alpha * speed > guards.max_force:
-            alpha = guards.max_force / speed
-            self.force_guard_count += 1
-        fd = self.passivation_force
-        for j in range(self.joints):
-            fd[j] = alpha * qd[j]
-        self.passivation_count += 1
-
-    def _step_normal(self, q: Sequence[float], qd: Sequence[float], fc: Sequence[float],
-                     work: float, first: bool, depth: Sequence[float],
-                     gradient: Sequence[Sequence[float]],
-                     face_force: Sequence[Sequence[float]]) -> None:
-        faces, n, dt = self.faces, self.joints, self.dt
-        if len(depth) != faces or len(gradient) != faces:
-            raise ParameterError(f'edcc_normal needs depth and gradient for each of its '
-                                 f'{faces} faces, got {len(depth)} and {len(gradient)}')
-        several = faces > 1
-        if several and len(face_force) != faces:
-            raise ParameterError(f'edcc_normal with {faces} faces needs the force of each')
-        energies = self.face_energy
-        phi_prev = self._phi_prev
-        dq = self._dq
-        if not first:
-            if several:
-                # Each face gets the work of the force commanded along it; the rest of the
-                # applied work (saturation) goes to the face that was deepest, so the face
-                # energies sum to E.
-                rest = work
-                deepest = self._deepest_prev
-                for i in range(faces):
-                    if i == deepest:
-                        continue
-                    w = 0.0
-                    phi = phi_prev[i]
-                    for j in range(n):
-                        w += phi[j] * dq[j]
-                    energies[i] += w
-                    rest -= w
-                energies[deepest] += rest
-            else:
-                energies[0] += work
-        guards = self.guards
-        fd = self.passivation_force
-        variant = self.variant
-        deepest, deepest_p = 0, -math.inf
-        engaged = False
-        for i in range(faces):
-            p = depth[i]
-            if p > deepest_p:
-                deepest, deepest_p = i, p
-            g = gradient[i]
-            share = face_force[i] if several else fc
-            energy = energies[i]
-            error = -p
-            memory = self.memories[i]
-            memory.record(error, energy)
-            pdot = 0.0
-            e_pred_energy = energy
-            for j in range(n):
-                v = qd[j]
-                pdot += g[j] * v
-                e_pred_energy += share[j] * (v * dt)
-            pdot_dt = pdot * dt
-            e_pred = error - pdot_dt
-            ref = memory.lookup(e_pred)
-            if variant == 'passive':
-                ref = max(ref, 0.0) if memory.last_revisit else 0.0
-                violated = e_pred_energy < ref
-            elif variant == 'strict':
-                violated = memory.last_revisit and e_pred_energy != ref
-            else:
-                violated = memory.last_revisit and e_pred_energy < ref
-            self.reference_energy[i] = ref
-            alpha = 0.0
-            if violated:
-                # Sliding at constant depth has no normal rate at all: nothing to damp along.
-                if pdot_dt == 0.0 or abs(pdot_dt) < guards.velocity_threshold * dt:
-                    self.velocity_guard_count += 1
-                else:
-                    alpha = -(e_pred_energy - ref) / pdot_dt
-                    cap = guards.max_damping * abs(pdot)
-                    if alpha > cap or alpha < -cap:
-                        alpha = cap if alpha > 0.0 else -cap
-                        self.damping_guard_count += 1
-                    cap = guards.max_force
-                    if alpha > cap:
-                        alpha = cap
-                        self.force_guard_count += 1
-                    elif alpha < -cap:
-                        alpha = -cap
-                        self.force_guard_count += 1
-            if alpha != 0.0:
-                engaged = True
-                for j in range(n):
-                    fd[j] += alpha * g[j]
-            if several:
-                phi = phi_prev[i]
-                for j in range(n):
-                    phi[j] = share[j] + alpha * g[j]
-        self._deepest_prev = deepest
-        if engaged:
-            self.passivation_count += 1
+            prev2[j] = applied_prev[j]

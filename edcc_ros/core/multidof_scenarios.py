@@ -158,6 +158,7 @@ class NdScenario:
     joint_guards: NdGuards | None = None
     elbow: float = 1.0
     divergence_limit: float = 0.5
+    prediction: str = 'velocity'
 
     @property
     def steps(self) -> int:
@@ -194,6 +195,20 @@ class NdScenario:
         raise ParameterError(f'unknown N-DOF device {self.device!r}; expected cartesian or '
                              'planar_arm')
 
+    def inertia(self) -> list[float]:
+        """The device's joint-space inertia per joint [kg or kg·m^2] (the passivation's
+        ``model`` prediction): each axis's mass, or the arm's joint inertias."""
+        p = self.device_params
+        if self.device == 'planar_arm':
+            value = p.get('inertia', (0.008, 0.004))
+            joints = 2
+        else:
+            value = p.get('mass', 0.2)
+            joints = self.task_dim
+        if isinstance(value, (int, float)):
+            return [float(value)] * joints
+        return [float(v) for v in value]  # type: ignore[attr-defined]
+
     def reference_joints(self, env: CartesianEnvironment) -> list[float]:
         """q* of ``edcc_axis``: the joints at the surface point nearest to the start."""
         anchor = env.anchor(self.start)
@@ -225,13 +240,13 @@ def _press_slide(start: Vector, surface: Vector, normal: Vector, tangent: Vector
 
 _TIMES = (0.0, 0.4, 0.8, 1.8, 2.0, 2.4)
 _CART = {'mass': 0.2, 'damping': 0.0, 'max_effort': 100.0}
-#: Task-space guards: the 1-DOF default threshold (0.1 mm/s), 50 N, and a damping
-#: coefficient of at most 1000 N·s/m, five times m / dt of the 0.2 kg tool (docs/multidof.md,
-#: "Guards", how it was chosen).
-_GUARDS = NdGuards(velocity_threshold=1e-4, max_force=50.0, max_damping=1000.0)
+#: Task-space guards: the 1-DOF default threshold (0.1 mm/s) and 50 N. No damping cap: the
+#: ``model`` prediction sizes f_d with the quadratic a held force obeys (docs/multidof.md,
+#: "Why the constant-velocity prediction loses energy"), which caps it where it should be.
+_GUARDS = NdGuards(velocity_threshold=1e-4, max_force=50.0)
 #: The arm's joint-space guards (TDPA and per-joint EDCC damp joint velocities): the task
-#: values over the 0.2 m links, and 2 I / dt of the distal joint (0.004 kg·m^2).
-_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-4, max_force=10.0, max_damping=8.0)
+#: values over the 0.2 m links.
+_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-4, max_force=10.0)
 _WALL = {'stiffness': 18000.0, 'damping': 0.0}
 
 _N_WALL = _unit((2.0, 1.0, 2.0))
@@ -275,12 +290,13 @@ NDOF_SCENARIOS: dict[str, NdScenario] = {
             (0.0, 0.0, 0.0),
             _press_slide((0.0, 0.0, 0.0), _along((0.0, 0.0, 0.0), _N_WALL, 0.1), _N_WALL,
                          _T_WALL, 0.02, 0.1, _TIMES),
-            (0.8, 1.8), 2.6, guards=_GUARDS),
+            (0.8, 1.8), 2.6, guards=_GUARDS, prediction='model'),
         NdScenario(
             'sphere_3d', 'press 20 mm into an 18 kN/m sphere (R = 50 mm) from outside and '
             'circle half way around it',
             'cartesian', _CART, 'sphere', {**_WALL, 'radius': 0.05},
-            (0.15, 0.0, 0.0), _sphere_path(), (0.8, 2.3), 3.1, guards=_GUARDS),
+            (0.15, 0.0, 0.0), _sphere_path(), (0.8, 2.3), 3.1, guards=_GUARDS,
+            prediction='model'),
         NdScenario(
             'corner_3d', 'press into the inside corner of two 18 kN/m walls (normals '
             '(1,1,0)/sqrt2 and (0,0,1)) and slide 0.1 m along their edge',
@@ -288,7 +304,8 @@ NDOF_SCENARIOS: dict[str, NdScenario] = {
             {**_WALL, 'normal1_x': _N_C1[0], 'normal1_y': _N_C1[1], 'normal1_z': 0.0,
              'offset1': 0.1, 'normal2_x': 0.0, 'normal2_y': 0.0, 'normal2_z': 1.0,
              'offset2': 0.1},
-            (0.0, 0.0, 0.0), _corner_path(), (0.8, 1.8), 2.6, guards=_GUARDS),
+            (0.0, 0.0, 0.0), _corner_path(), (0.8, 1.8), 2.6, guards=_GUARDS,
+            prediction='model'),
         NdScenario(
             'planar_arm_wall', '2-link planar arm (0.2 m + 0.2 m) pressing into an 18 kN/m '
             'wall at y = 0.25 m and sliding 0.12 m along it',
@@ -297,7 +314,7 @@ NDOF_SCENARIOS: dict[str, NdScenario] = {
             'plane', {**_WALL, 'normal_x': 0.0, 'normal_y': 1.0, 'normal_z': 0.0,
                       'offset': 0.25},
             (0.1, 0.15), _arm_path(), (0.8, 1.8), 2.6, guards=_GUARDS,
-            joint_guards=_ARM_JOINT_GUARDS),
+            joint_guards=_ARM_JOINT_GUARDS, prediction='model'),
     )
 }
 
@@ -353,13 +370,15 @@ class NdTrajectory:
 
 
 def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
-                guards: NdGuards | None = None) -> NdTrajectory:
+                guards: NdGuards | None = None,
+                prediction: str | None = None) -> NdTrajectory:
     """Run ``scenario`` with an N-DOF ``method`` (:data:`NDOF_METHODS`).
 
     The run stops early, flagged ``diverged``, if the tool leaves ``divergence_limit`` [m]
     around its start or the state stops being finite.
 
     :param guards: instead of the scenario's (``guards`` or ``joint_guards`` by method).
+    :param prediction: instead of the scenario's (:data:`edcc_ros.core.multidof.PREDICTIONS`).
     """
     if method not in NDOF_METHODS:
         raise ParameterError(f'unknown N-DOF method {method!r}; expected one of '
@@ -371,7 +390,9 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
     if guards is None:
         guards = (scenario.guards if method == 'edcc_normal' or scenario.joint_guards is None
                   else scenario.joint_guards)
-    pas = MultiDofPassivator(scenario.dt, nj, method, variant, guards, faces)
+    pas = MultiDofPassivator(scenario.dt, nj, method, variant, guards, faces,
+                             inertia=scenario.inertia(),
+                             prediction=prediction or scenario.prediction)
     reference = scenario.reference_joints(env)
     steps = scenario.steps
     cols = {name: np.zeros((steps, width)) for name, width in (
