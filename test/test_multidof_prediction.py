@@ -113,12 +113,31 @@ def test_edcc_normal_keeps_every_scenario_passive(name):
     assert tr.energy.min() >= -1e-4
 
 
-@pytest.mark.parametrize('name', ['wall_3d_slide', 'sphere_3d', 'corner_3d'])
-def test_tdpa_keeps_the_cartesian_scenarios_passive(name):
+@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
+def test_tdpa_keeps_every_scenario_passive(name):
     """Before the model prediction TDPA missed -1e-4 J on every scenario (-9.2e-4 to
-    -1.9e-3 J). The arm still misses it (docs/multidof.md says by how much and why)."""
+    -1.9e-3 J)."""
     tr = simulate_nd(get_nd_scenario(name), 'tdpa')
     assert tr.energy.min() >= -1e-4
+
+
+def test_tdpa_decelerates_along_the_velocity_whatever_the_inertia():
+    """Under the model prediction f_d = alpha I v: the deceleration it causes, I^-1 f_d, is
+    along the predicted velocity even where the joints' inertias differ (the arm's do)."""
+    inertia = (0.008, 0.002)
+    pas = MultiDofPassivator(DT, 2, 'tdpa', guards=GUARDS, inertia=inertia,
+                             prediction='model')
+    q, applied = [0.0, 0.0], [0.0, 0.0]
+    for k in range(4):
+        q = [0.001 * k, -0.002 * k]
+        # An active force along the motion, so that E_pred < 0 once the history exists.
+        pas.step(q, [1.0, -2.0], [-4.0, 8.0], applied)
+        applied = list(pas.force)
+    fd, d0 = pas.passivation_force, pas.predicted_displacement
+    assert any(fd)
+    decel = [f / i for f, i in zip(fd, inertia)]
+    assert decel[0] * d0[1] - decel[1] * d0[0] == pytest.approx(0.0, abs=1e-12)
+    assert decel[0] * d0[0] + decel[1] * d0[1] > 0.0        # it resists the motion
 
 
 def test_the_model_prediction_needs_the_inertia_of_every_joint():

@@ -194,45 +194,72 @@ class NdTdpa(NdMethod):
         dt, n = pas.dt, pas.joints
         d0 = pas.predicted_displacement
         pas.reference_energy[0] = 0.0
-        model = pas.model
-        # The damping acts along the predicted velocity: d0 / dt, which is qd under
-        # 'velocity'.
-        u = pas._direction
         e_pred = pas.energy
-        speed2 = 0.0
         for j in range(n):
-            v = d0[j] / dt if model else qd[j]
-            u[j] = v
             e_pred += fc[j] * d0[j]
-            speed2 += v * v
         if e_pred >= 0.0:
             return
+        if pas.model:
+            self._model(pas, fc, d0, -e_pred)
+            return
+        speed2 = 0.0
+        for j in range(n):
+            speed2 += qd[j] * qd[j]
         speed = math.sqrt(speed2)
         guards = pas.guards
         if speed < guards.velocity_threshold or speed == 0.0:
             pas.velocity_guard_count += 1
             return
-        w = pas._w
-        if model:
-            gain = curvature = 0.0
-            for j in range(n):
-                gain += u[j] * d0[j] - fc[j] * w[j] * u[j]
-                curvature += w[j] * u[j] * u[j]
-            if gain <= 0.0:
-                # The force already held reverses the motion within the sample: damping
-                # along it can only absorb less.
-                pas.damping_guard_count += 1
-                return
-            alpha, limited = _smallest_root(-e_pred, gain, curvature)
-            pas.damping_guard_count += limited
-        else:
-            alpha = -e_pred / (speed2 * dt)
+        alpha = -e_pred / (speed2 * dt)
         if alpha > guards.max_damping:
             alpha = guards.max_damping
             pas.damping_guard_count += 1
         if alpha * speed > guards.max_force:
             alpha = guards.max_force / speed
             pas.force_guard_count += 1
+        fd = pas.passivation_force
+        for j in range(n):
+            fd[j] = alpha * qd[j]
+        pas.passivation_count += 1
+
+    @staticmethod
+    def _model(pas: MultiDofPassivator, fc: Sequence[float], d0: Sequence[float],
+               deficit: float) -> None:
+        """f_d = alpha I v, v = d0 / dt the predicted velocity: the force whose deceleration
+        ``I^-1 f_d = alpha v`` lies along the velocity, for any joint inertia I; alpha is
+        the smallest root of the energy a held force adds (docs/multidof.md)."""
+        dt, n, w, inertia = pas.dt, pas.joints, pas._w, pas.inertia
+        u = pas._direction
+        speed2 = norm2 = gain = curvature = 0.0
+        for j in range(n):
+            v = d0[j] / dt
+            uj = inertia[j] * v
+            u[j] = uj
+            speed2 += v * v
+            norm2 += uj * uj
+            gain += uj * d0[j] - fc[j] * w[j] * uj
+            curvature += w[j] * uj * uj
+        speed = math.sqrt(speed2)
+        guards = pas.guards
+        if speed < guards.velocity_threshold or speed == 0.0:
+            pas.velocity_guard_count += 1
+            return
+        if gain <= 0.0:
+            # The force already held reverses the motion within the sample: damping along
+            # it can only absorb less.
+            pas.damping_guard_count += 1
+            return
+        alpha, limited = _smallest_root(deficit, gain, curvature)
+        pas.damping_guard_count += limited
+        # |f_d| = alpha |u|, against the user limits on the damping coefficient and force.
+        size = alpha * math.sqrt(norm2)
+        limit = min(guards.max_damping * speed, guards.max_force)
+        if size > limit:
+            alpha *= limit / size
+            if limit == guards.max_force:
+                pas.force_guard_count += 1
+            else:
+                pas.damping_guard_count += 1
         fd = pas.passivation_force
         for j in range(n):
             fd[j] = alpha * u[j]
