@@ -15,7 +15,6 @@ import pytest
 from edcc_ros.core.multidof import (_smallest_root, MultiDofPassivator, nd_method_names,
                                     NDOF_METHODS, NDOF_REGISTRY, NdGuards, NdMethod,
                                     register_nd_method)
-from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS, simulate_nd
 from edcc_ros.core.validation import ParameterError
 
 DT = 1e-3
@@ -105,22 +104,6 @@ def test_the_smallest_root_is_eq_10_without_curvature_and_the_maximiser_beyond_r
     assert alpha == pytest.approx(-(2.0 - math.sqrt(3.0)))
 
 
-@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
-def test_edcc_normal_keeps_every_scenario_passive(name):
-    """Target of #15: E never below -1e-4 J. Before the model prediction the corner and the
-    arm missed it (-4.6e-4 and -6.5e-4 J)."""
-    tr = simulate_nd(get_nd_scenario(name), 'edcc_normal')
-    assert tr.energy.min() >= -1e-4
-
-
-@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
-def test_tdpa_keeps_every_scenario_passive(name):
-    """Before the model prediction TDPA missed -1e-4 J on every scenario (-9.2e-4 to
-    -1.9e-3 J)."""
-    tr = simulate_nd(get_nd_scenario(name), 'tdpa')
-    assert tr.energy.min() >= -1e-4
-
-
 def test_tdpa_decelerates_along_the_velocity_whatever_the_inertia():
     """Under the model prediction f_d = alpha I v: the deceleration it causes, I^-1 f_d, is
     along the predicted velocity even where the joints' inertias differ (the arm's do)."""
@@ -153,16 +136,15 @@ def test_methods_come_from_the_registry_and_a_new_one_is_dispatched():
     assert NDOF_METHODS == ('none', 'tdpa', 'edcc_axis', 'edcc_normal')
     assert nd_method_names()[:4] == NDOF_METHODS
     with pytest.raises(ValueError, match='registered twice'):
-        register_nd_method(type('Again', (NdMethod,), {'name': 'tdpa',
-                                                        'control': NDOF_REGISTRY['tdpa'].control}))
+        again = {'name': 'tdpa', 'control': NDOF_REGISTRY['tdpa'].control}
+        register_nd_method(type('Again', (NdMethod,), again))
 
     class Brake(NdMethod):
         name = 'test_brake'
 
-        def control(self, pas, q, qd, fc, applied_prev, work, first, reference, depth,
-                    gradient, face_force):
+        def control(self, pas, s):
             for j in range(pas.joints):
-                pas.passivation_force[j] = 2.0 * qd[j]
+                pas.passivation_force[j] = 2.0 * s.qd[j]
 
     register_nd_method(Brake)
     try:

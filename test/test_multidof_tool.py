@@ -30,3 +30,22 @@ def test_refuses_a_bad_damping_cap(tmp_path, capsys):
         main(['--out', str(tmp_path), '--no-figures', '--stiffness', 'inf'])
     assert exc.value.code == 2
     assert '--stiffness must be finite' in capsys.readouterr().err
+
+
+def test_held_out_runs_are_summarised(tmp_path, capsys):
+    assert main(['--out', str(tmp_path), '--no-figures', '--held-out', '2', '--seed', '3',
+                 '--method', 'tdpa', '--method', 'edcc_normal']) == 0
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert sorted(doc['scenarios']) == ['held_out_0_plane', 'held_out_1_corner']
+    out = capsys.readouterr().out
+    assert '| method | runs | E >= -1e-4 J |' in out
+    assert '| edcc_normal | 2 | 2 |' in out
+
+
+def test_refuses_bad_held_out_and_hand_damping(tmp_path, capsys):
+    for argv, message in ((['--held-out', '-1'], '--held-out must be 0..10000'),
+                          (['--hand-damping', '-2'], '--hand-damping must be finite')):
+        with pytest.raises(SystemExit) as exc:
+            main(['--out', str(tmp_path), '--no-figures'] + argv)
+        assert exc.value.code == 2
+        assert message in capsys.readouterr().err

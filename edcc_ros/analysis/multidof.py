@@ -20,6 +20,11 @@ resisting sign: ``F_d . dx > 0`` is energy the passivation takes from the user.
 ``symmetry_index``                    normal force against depth: RMS of (release force -
                                       press force at the same depth) / RMS press force, the
                                       first press against the final release (0: symmetric)
+``generated_power_w``                 over the slide window: the least-squares slope of -E
+                                      [W], the power the loop generates on average. A
+                                      steady positive value is energy that grows without
+                                      bound for as long as the contact lasts, bounded state
+                                      or not (docs/multidof.md, "Does none diverge?")
 ``diverged``, ``steps``
 """
 
@@ -105,6 +110,14 @@ def normal_symmetry(tr: NdTrajectory) -> float | None:
     return math.sqrt(float(np.mean((rf[keep] - ref) ** 2))) / denom
 
 
+def generated_power(tr: NdTrajectory, start: int, stop: int) -> float:
+    """The least-squares slope of -E over samples [start, stop) [W] (0 if fewer than 2)."""
+    e = tr.energy[start:stop]
+    if e.size < 2:
+        return 0.0
+    return -float(np.polyfit(tr.time[start:stop], e, 1)[0])
+
+
 def nd_metrics(tr: NdTrajectory) -> dict[str, Any]:
     """The metrics of one run (module docstring)."""
     out: dict[str, Any] = {'steps': tr.steps, 'diverged': bool(tr.diverged)}
@@ -127,6 +140,7 @@ def nd_metrics(tr: NdTrajectory) -> dict[str, Any]:
         'normal_oscillation_m': float(np.ptp(window)) if window.size else 0.0,
         'contact_losses': int(np.count_nonzero((window[:-1] > 0.0) & (window[1:] <= 0.0))),
         'symmetry_index': normal_symmetry(tr),
+        'generated_power_w': generated_power(tr, start, stop),
         'passivation_samples': int(tr.counters.get('passivation', 0)),
     })
     for key, value in tr.counters.items():

@@ -74,14 +74,17 @@ class CartesianEnvironment(ABC):
         if dim not in (1, 2, 3):
             raise ParameterError(f'task-space dimension must be 1, 2 or 3, got {dim!r}')
         self.dim = dim
+        self._known(params)
+        self.params: dict[str, float] = {}
+        self._apply({**{name: default for name, (default, _) in self.PARAMETERS.items()},
+                     **params})
+
+    def _known(self, params: Mapping[str, float]) -> None:
+        """Refuse, in one line that lists the choices, a parameter this kind does not have."""
         unknown = set(params) - set(self.PARAMETERS)
         if unknown:
             raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for Cartesian '
                                  f'environment {self.kind!r}; expected {sorted(self.PARAMETERS)}')
-        values = {name: default for name, (default, _) in self.PARAMETERS.items()}
-        values.update(params)
-        self.params: dict[str, float] = {}
-        self._apply(values)
 
     def _apply(self, values: Mapping[str, float]) -> None:
         checked = {name: finite(f'{self.kind}.{name}', v) for name, v in values.items()}
@@ -100,9 +103,7 @@ class CartesianEnvironment(ABC):
 
     def update(self, **params: float) -> None:
         """Change parameters at run time; all or nothing, the old values stay on error."""
-        unknown = set(params) - set(self.PARAMETERS)
-        if unknown:
-            raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for {self.kind!r}')
+        self._known(params)
         self._apply({**self.params, **params})
 
     def new_contact(self) -> Contact:

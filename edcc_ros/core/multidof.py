@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import math
 from typing import ClassVar, Sequence, TypeVar
 
+from edcc_ros.core.device.loop import saturate
 from edcc_ros.core.memory import ErrorEnergyMemory
 from edcc_ros.core.passivation import Guards, Passivator, VARIANTS
 from edcc_ros.core.registry import Registry
@@ -98,15 +99,6 @@ class NdGuards:
         return Guards(self.velocity_threshold, self.max_force)
 
 
-def _clip(value: float, cap: float) -> float:
-    """``value`` limited to ``[-cap, cap]``."""
-    if value > cap:
-        return cap
-    if value < -cap:
-        return -cap
-    return value
-
-
 def _smallest_root(deficit: float, gain: float, curvature: float) -> tuple[float, bool]:
     """The ``alpha`` of smallest magnitude with ``gain alpha - curvature alpha^2 = deficit``.
 
@@ -125,6 +117,30 @@ def _smallest_root(deficit: float, gain: float, curvature: float) -> tuple[float
     return 2.0 * deficit / (gain + math.copysign(math.sqrt(disc), gain)), False
 
 
+class NdSample:
+    """One sample's inputs to :meth:`NdMethod.control` (one instance per passivator,
+    overwritten every sample: see :meth:`MultiDofPassivator.step` for each field).
+
+    ``work`` is the observer's increment of this sample [J], ``first`` whether it is the
+    first sample.
+    """
+
+    __slots__ = ('q', 'qd', 'fc', 'applied_prev', 'reference', 'depth', 'gradient',
+                 'face_force', 'work', 'first')
+
+    def __init__(self) -> None:
+        self.q: Sequence[float] = ()
+        self.qd: Sequence[float] = ()
+        self.fc: Sequence[float] = ()
+        self.applied_prev: Sequence[float] = ()
+        self.reference: Sequence[float] = ()
+        self.depth: Sequence[float] = ()
+        self.gradient: Sequence[Sequence[float]] = ()
+        self.face_force: Sequence[Sequence[float]] = ()
+        self.work = 0.0
+        self.first = True
+
+
 class NdMethod(ABC):
     """One N-DOF passivation method: how f_d[k] follows from the observed sample.
 
@@ -139,16 +155,15 @@ class NdMethod(ABC):
     #: False for a method that writes ``pas.force`` itself (``edcc_axis``); True: the
     #: passivator sets ``force = f_c + passivation_force`` after :meth:`control`.
     adds_to_fc: ClassVar[bool] = True
+    #: True for a method whose guards are in task space (it damps along task-space
+    #: normals); False: in joint space (it damps joint velocities).
+    task_space_guards: ClassVar[bool] = False
 
     @abstractmethod
-    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
-                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
-                reference: Sequence[float], depth: Sequence[float],
-                gradient: Sequence[Sequence[float]],
-                face_force: Sequence[Sequence[float]]) -> None:
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
         """Write f_d[k] into ``pas.passivation_force`` (zeroed before the call when
-        ``adds_to_fc``); ``work`` is the observer's increment of this sample,
-        ``pas.predicted_displacement`` the displacement predicted without f_d."""
+        ``adds_to_fc``), from sample ``s``; ``pas.predicted_displacement`` is the
+        displacement predicted without f_d."""
 
 
 #: name -> method class, in registration order (which is the order of :data:`NDOF_METHODS`).
@@ -172,11 +187,7 @@ class NdNone(NdMethod):
 
     name = 'none'
 
-    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
-                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
-                reference: Sequence[float], depth: Sequence[float],
-                gradient: Sequence[Sequence[float]],
-                face_force: Sequence[Sequence[float]]) -> None:
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
         return None
 
 
@@ -186,12 +197,9 @@ class NdTdpa(NdMethod):
 
     name = 'tdpa'
 
-    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
-                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
-                reference: Sequence[float], depth: Sequence[float],
-                gradient: Sequence[Sequence[float]],
-                face_force: Sequence[Sequence[float]]) -> None:
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
         dt, n = pas.dt, pas.joints
+        fc, qd = s.fc, s.qd
         d0 = pas.predicted_displacement
         pas.reference_energy[0] = 0.0
         e_pred = pas.energy
@@ -199,41 +207,14 @@ class NdTdpa(NdMethod):
             e_pred += fc[j] * d0[j]
         if e_pred >= 0.0:
             return
-        if pas.model:
-            self._model(pas, fc, d0, -e_pred)
-            return
-        speed2 = 0.0
-        for j in range(n):
-            speed2 += qd[j] * qd[j]
-        speed = math.sqrt(speed2)
-        guards = pas.guards
-        if speed < guards.velocity_threshold or speed == 0.0:
-            pas.velocity_guard_count += 1
-            return
-        alpha = -e_pred / (speed2 * dt)
-        if alpha > guards.max_damping:
-            alpha = guards.max_damping
-            pas.damping_guard_count += 1
-        if alpha * speed > guards.max_force:
-            alpha = guards.max_force / speed
-            pas.force_guard_count += 1
-        fd = pas.passivation_force
-        for j in range(n):
-            fd[j] = alpha * qd[j]
-        pas.passivation_count += 1
-
-    @staticmethod
-    def _model(pas: MultiDofPassivator, fc: Sequence[float], d0: Sequence[float],
-               deficit: float) -> None:
-        """f_d = alpha I v, v = d0 / dt the predicted velocity: the force whose deceleration
-        ``I^-1 f_d = alpha v`` lies along the velocity, for any joint inertia I; alpha is
-        the smallest root of the energy a held force adds (docs/multidof.md)."""
-        dt, n, w, inertia = pas.dt, pas.joints, pas._w, pas.inertia
-        u = pas._direction
+        # The damping's direction u: f_d = alpha u.
+        u, w, inertia, model = pas._direction, pas._w, pas.inertia, pas.model
         speed2 = norm2 = gain = curvature = 0.0
         for j in range(n):
-            v = d0[j] / dt
-            uj = inertia[j] * v
+            # Under 'model', u = I v with v = d0 / dt the predicted velocity: the force whose
+            # deceleration I^-1 f_d = alpha v lies along the velocity for any joint inertia.
+            v = d0[j] / dt if model else qd[j]
+            uj = inertia[j] * v if model else v
             u[j] = uj
             speed2 += v * v
             norm2 += uj * uj
@@ -244,22 +225,25 @@ class NdTdpa(NdMethod):
         if speed < guards.velocity_threshold or speed == 0.0:
             pas.velocity_guard_count += 1
             return
-        if gain <= 0.0:
-            # The force already held reverses the motion within the sample: damping along
-            # it can only absorb less.
+        if not model:
+            alpha = -e_pred / (speed2 * dt)
+        elif gain <= 0.0:
+            # The force already held reverses the motion within the sample: damping along it
+            # can only absorb less.
             pas.damping_guard_count += 1
             return
-        alpha, limited = _smallest_root(deficit, gain, curvature)
-        pas.damping_guard_count += limited
-        # |f_d| = alpha |u|, against the user limits on the damping coefficient and force.
+        else:
+            alpha, limited = _smallest_root(-e_pred, gain, curvature)
+            pas.damping_guard_count += limited
+        # |f_d| = alpha |u|, against the limits on the damping coefficient and the force.
         size = alpha * math.sqrt(norm2)
-        limit = min(guards.max_damping * speed, guards.max_force)
-        if size > limit:
-            alpha *= limit / size
-            if limit == guards.max_force:
-                pas.force_guard_count += 1
-            else:
-                pas.damping_guard_count += 1
+        if size > guards.max_damping * speed:
+            alpha *= guards.max_damping * speed / size
+            size = alpha * math.sqrt(norm2)
+            pas.damping_guard_count += 1
+        if size > guards.max_force:
+            alpha *= guards.max_force / size
+            pas.force_guard_count += 1
         fd = pas.passivation_force
         for j in range(n):
             fd[j] = alpha * u[j]
@@ -273,11 +257,8 @@ class NdEdccAxis(NdMethod):
     name = 'edcc_axis'
     adds_to_fc = False
 
-    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
-                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
-                reference: Sequence[float], depth: Sequence[float],
-                gradient: Sequence[Sequence[float]],
-                face_force: Sequence[Sequence[float]]) -> None:
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        q, qd, fc, applied_prev, reference = s.q, s.qd, s.fc, s.applied_prev, s.reference
         if len(reference) != pas.joints:
             raise ParameterError(f'edcc_axis needs a reference for each of the {pas.joints} '
                                  f'joints, got {len(reference)}')
@@ -286,7 +267,7 @@ class NdEdccAxis(NdMethod):
         for j, p in enumerate(pas.axes):
             f = p.step(q[j], qd[j], reference[j], fc[j], applied_prev[j])
             fd = p.passivation_force
-            capped = _clip(fd, b_max * abs(qd[j]))
+            capped = saturate(fd, b_max * abs(qd[j]))
             if capped != fd:
                 fd = capped
                 f = fc[j] + fd
@@ -307,13 +288,11 @@ class NdEdccNormal(NdMethod):
     normal only."""
 
     name = 'edcc_normal'
+    task_space_guards = True
 
-    def control(self, pas: MultiDofPassivator, q: Sequence[float], qd: Sequence[float],
-                fc: Sequence[float], applied_prev: Sequence[float], work: float, first: bool,
-                reference: Sequence[float], depth: Sequence[float],
-                gradient: Sequence[Sequence[float]],
-                face_force: Sequence[Sequence[float]]) -> None:
-        faces, n, dt = pas.faces, pas.joints, pas.dt
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        faces, n = pas.faces, pas.joints
+        fc, depth, gradient, face_force = s.fc, s.depth, s.gradient, s.face_force
         if len(depth) != faces or len(gradient) != faces:
             raise ParameterError(f'edcc_normal needs depth and gradient for each of its '
                                  f'{faces} faces, got {len(depth)} and {len(gradient)}')
@@ -321,74 +300,94 @@ class NdEdccNormal(NdMethod):
         if several and len(face_force) != faces:
             raise ParameterError(f'edcc_normal with {faces} faces needs the force of each')
         energies = pas.face_energy
-        if not first:
-            self._credit(pas, work, energies, several)
-        guards = pas.guards
+        if not s.first:
+            self._credit(pas, s.work, energies, several)
         fd = pas.passivation_force
-        d0, w, model = pas.predicted_displacement, pas._w, pas.model
-        variant = pas.variant
+        alphas = pas._alpha
         deepest, deepest_p = 0, -math.inf
-        engaged = False
         for i in range(faces):
             p = depth[i]
             if p > deepest_p:
                 deepest, deepest_p = i, p
-            g = gradient[i]
-            share = face_force[i] if several else fc
-            energy = energies[i]
-            error = -p
-            memory = pas.memories[i]
-            memory.record(error, energy)
-            # The displacement predicted with the corrections of the faces before this one.
-            pdot_dt = 0.0
-            e_pred_energy = energy
-            gain_w = curvature = 0.0
-            for j in range(n):
-                d = d0[j] - w[j] * fd[j]
-                pdot_dt += g[j] * d
-                e_pred_energy += share[j] * d
-                gain_w += share[j] * w[j] * g[j]
-                curvature += w[j] * g[j] * g[j]
-            e_pred = error - pdot_dt
-            ref = memory.lookup(e_pred)
-            if variant == 'passive':
-                ref = max(ref, 0.0) if memory.last_revisit else 0.0
-                violated = e_pred_energy < ref
-            elif variant == 'strict':
-                violated = memory.last_revisit and e_pred_energy != ref
-            else:
-                violated = memory.last_revisit and e_pred_energy < ref
-            pas.reference_energy[i] = ref
-            alpha = 0.0
-            if violated:
-                # Sliding at constant depth has no normal rate at all: nothing to damp along.
-                if pdot_dt == 0.0 or abs(pdot_dt) < guards.velocity_threshold * dt:
-                    pas.velocity_guard_count += 1
-                elif model:
-                    gain = pdot_dt - gain_w
-                    if gain == 0.0:
-                        pas.damping_guard_count += 1
-                    else:
-                        alpha, limited = _smallest_root(ref - e_pred_energy, gain, curvature)
-                        pas.damping_guard_count += limited
-                else:
-                    alpha = -(e_pred_energy - ref) / pdot_dt
-                if alpha != 0.0:
-                    capped = _clip(alpha, guards.max_damping * abs(pdot_dt) / dt)
-                    pas.damping_guard_count += capped != alpha
-                    alpha = _clip(capped, guards.max_force)
-                    pas.force_guard_count += alpha != capped
-            if alpha != 0.0:
-                engaged = True
-                for j in range(n):
-                    fd[j] += alpha * g[j]
+            pas.memories[i].record(-p, energies[i])
+            alphas[i] = 0.0
+        # A face's correction moves the device along the other faces' normals too (W g_i .
+        # g_l != 0 where the normals are not orthogonal in the inertia metric). Under the
+        # model prediction each face's alpha is therefore solved again, with the others'
+        # latest, until they settle (Gauss-Seidel; a few sweeps, counted on the last).
+        sweeps = _SWEEPS if several and pas.model else 1
+        for sweep in range(sweeps):
+            last = sweep == sweeps - 1
+            for i in range(faces):
+                g = gradient[i]
+                old = alphas[i]
+                alpha = self._face(pas, i, -depth[i], g, face_force[i] if several else fc,
+                                   energies[i], old, last)
+                if alpha != old:
+                    alphas[i] = alpha
+                    for j in range(n):
+                        fd[j] += (alpha - old) * g[j]
+        engaged = False
+        for i in range(faces):
+            alpha = alphas[i]
+            engaged = engaged or alpha != 0.0
             if several:
-                phi = pas._phi_prev[i]
+                share, g, phi = face_force[i], gradient[i], pas._phi_prev[i]
                 for j in range(n):
                     phi[j] = share[j] + alpha * g[j]
         pas._deepest_prev = deepest
         if engaged:
             pas.passivation_count += 1
+
+    @staticmethod
+    def _face(pas: MultiDofPassivator, i: int, error: float, g: Sequence[float],
+              share: Sequence[float], energy: float, own: float, count: bool) -> float:
+        """Face i's alpha (eqs. 8-10 along its normal), given the corrections of the other
+        faces in ``pas.passivation_force`` (``own`` is face i's part of it)."""
+        dt, n = pas.dt, pas.joints
+        d0, w, fd = pas.predicted_displacement, pas._w, pas.passivation_force
+        guards = pas.guards
+        memory = pas.memories[i]
+        pdot_dt = 0.0
+        e_pred_energy = energy
+        gain_w = curvature = 0.0
+        for j in range(n):
+            d = d0[j] - w[j] * (fd[j] - own * g[j])
+            pdot_dt += g[j] * d
+            e_pred_energy += share[j] * d
+            gain_w += share[j] * w[j] * g[j]
+            curvature += w[j] * g[j] * g[j]
+        e_pred = error - pdot_dt
+        ref = memory.lookup(e_pred)
+        variant = pas.variant
+        if variant == 'passive':
+            ref = max(ref, 0.0) if memory.last_revisit else 0.0
+            violated = e_pred_energy < ref
+        elif variant == 'strict':
+            violated = memory.last_revisit and e_pred_energy != ref
+        else:
+            violated = memory.last_revisit and e_pred_energy < ref
+        pas.reference_energy[i] = ref
+        if not violated:
+            return 0.0
+        # Sliding at constant depth has no normal rate at all: nothing to damp along.
+        if pdot_dt == 0.0 or abs(pdot_dt) < guards.velocity_threshold * dt:
+            pas.velocity_guard_count += count
+            return 0.0
+        if pas.model:
+            gain = pdot_dt - gain_w
+            if gain == 0.0:
+                pas.damping_guard_count += count
+                return 0.0
+            alpha, limited = _smallest_root(ref - e_pred_energy, gain, curvature)
+            pas.damping_guard_count += limited and count
+        else:
+            alpha = -(e_pred_energy - ref) / pdot_dt
+        capped = saturate(alpha, guards.max_damping * abs(pdot_dt) / dt)
+        pas.damping_guard_count += capped != alpha and count
+        alpha = saturate(capped, guards.max_force)
+        pas.force_guard_count += alpha != capped and count
+        return alpha
 
     @staticmethod
     def _credit(pas: MultiDofPassivator, work: float, energies: list[float],
@@ -413,6 +412,9 @@ class NdEdccNormal(NdMethod):
             rest -= w
         energies[deepest] += rest
 
+
+#: Gauss-Seidel sweeps over the faces of ``edcc_normal`` under the model prediction.
+_SWEEPS = 4
 
 #: The methods registered here (:func:`nd_method_names` also lists those registered later).
 NDOF_METHODS = nd_method_names()
@@ -470,11 +472,9 @@ class MultiDofPassivator:
         self.rule = NDOF_REGISTRY.lookup(self.method)()
         self._control = self.rule.control
         self._adds = self.rule.adds_to_fc
-        self.force = [0.0] * n
-        self.passivation_force = [0.0] * n
-        self.predicted_displacement = [0.0] * n
-        self._direction = [0.0] * n
-        self.axis_energy = [0.0] * n
+        self._sample = NdSample()
+        (self.force, self.passivation_force, self.predicted_displacement, self._direction,
+         self.axis_energy) = ([0.0] * n for _ in range(5))
         self.face_energy = [0.0] * m
         self.reference_energy = [math.nan] * m
         self.axes = [Passivator(dt, 'edcc', variant, self.guards.one_dof(), memory_resolution,
@@ -486,6 +486,7 @@ class MultiDofPassivator:
         self._dq_prev = [0.0] * n
         self._applied_prev2 = [0.0] * n
         self._phi_prev = [[0.0] * n for _ in range(m)]
+        self._alpha = [0.0] * m
         self._deepest_prev = 0
         self.reset()
 
@@ -554,8 +555,11 @@ class MultiDofPassivator:
         if self._adds:
             for j in range(n):
                 fd[j] = 0.0
-        self._control(self, q, qd, fc, applied_prev, work, first, reference, depth, gradient,
-                      face_force)
+        sample = self._sample
+        sample.q, sample.qd, sample.fc, sample.applied_prev = q, qd, fc, applied_prev
+        sample.reference, sample.depth, sample.gradient = reference, depth, gradient
+        sample.face_force, sample.work, sample.first = face_force, work, first
+        self._control(self, sample)
         if self._adds:
             force = self.force
             for j in range(n):

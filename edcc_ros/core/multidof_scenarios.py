@@ -25,19 +25,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+import random
 from typing import Mapping, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from edcc_ros.core.cartesian import CartesianEnvironment, make_cartesian_environment
 from edcc_ros.core.kinematics import (CartesianKinematics, PlanarArm2, solve_transpose, times,
                                       transpose_times)
-from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS, NdGuards
+from edcc_ros.core.multidof import MultiDofPassivator, NDOF_REGISTRY, NdGuards
 from edcc_ros.core.multidof_plants import (cartesian_device, Hand, MultiDofDevice,
                                            planar_arm_device)
+from edcc_ros.core.registry import Registry
 from edcc_ros.core.validation import ParameterError
 
 Vector = tuple[float, ...]
+#: A per-sample record (rows are samples).
+Array = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -279,8 +284,8 @@ def _arm_path() -> tuple[Segment, ...]:
                         _TIMES)
 
 
-NDOF_SCENARIOS: dict[str, NdScenario] = {
-    s.name: s for s in (
+NDOF_SCENARIOS: Registry[str, NdScenario] = Registry('N-DOF scenario', items=(
+    (s.name, s) for s in (
         NdScenario(
             'wall_3d_slide', 'press into an oblique 18 kN/m plane (normal (2,1,2)/3) with a '
             'hand (500 N/m, 2 N·s/m) and slide 0.1 m along it',
@@ -315,17 +320,75 @@ NDOF_SCENARIOS: dict[str, NdScenario] = {
                       'offset': 0.25},
             (0.1, 0.15), _arm_path(), (0.8, 1.8), 2.6, guards=_GUARDS,
             joint_guards=_ARM_JOINT_GUARDS, prediction='model'),
-    )
-}
+    )))
+
+
+#: The held-out settings (:func:`held_out_scenarios`): wall stiffnesses [N/m] and slide
+#: durations [s] around the registered scenarios' 18 kN/m and 1 s.
+HELD_OUT_STIFFNESS = (9000.0, 18000.0, 36000.0)
+HELD_OUT_SLIDE = (0.5, 1.0, 2.0)
+
+
+def _random_unit(rng: random.Random) -> Vector:
+    while True:
+        v = tuple(rng.gauss(0.0, 1.0) for _ in range(3))
+        if math.sqrt(sum(c * c for c in v)) > 1e-3:
+            return _unit(v)
+
+
+def _cross(a: Sequence[float], b: Sequence[float]) -> Vector:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def held_out_scenarios(count: int, seed: int = 0) -> list[NdScenario]:
+    """``count`` Cartesian scenarios that no guard or constant was chosen on: planes and
+    corners (alternately) with seeded random inward normals, a stiffness from
+    :data:`HELD_OUT_STIFFNESS` and a slide duration from :data:`HELD_OUT_SLIDE`, otherwise as
+    ``wall_3d_slide`` / ``corner_3d`` (start at the origin, surfaces 0.1 m away, a 20 mm
+    press, a 0.1 m slide). The corners' walls meet at 60 to 120 degrees."""
+    if not 1 <= count <= 10_000:
+        raise ParameterError(f'held-out count must be 1..10000, got {count!r}')
+    rng = random.Random(seed)
+    out = []
+    for i in range(count):
+        stiffness = rng.choice(HELD_OUT_STIFFNESS)
+        t_slide = rng.choice(HELD_OUT_SLIDE)
+        n1 = _random_unit(rng)
+        times = (0.0, 0.4, 0.8, 0.8 + t_slide, 1.0 + t_slide, 1.4 + t_slide)
+        law = {'stiffness': stiffness, 'damping': 0.0}
+        if i % 2 == 0:
+            tangent = _unit(_cross(n1, _random_unit(rng)))
+            path = _press_slide((0.0, 0.0, 0.0), _along((0.0, 0.0, 0.0), n1, 0.1), n1,
+                                tangent, 0.02, 0.1, times)
+            kind, env = 'plane', {**law, 'normal_x': n1[0], 'normal_y': n1[1],
+                                  'normal_z': n1[2], 'offset': 0.1}
+        else:
+            while True:
+                n2 = _random_unit(rng)
+                if abs(sum(a * b for a, b in zip(n1, n2))) <= 0.5:
+                    break
+            c = sum(a * b for a, b in zip(n1, n2))
+            # The edge point in span(n1, n2) with n1 . x = n2 . x = 0.1.
+            point = tuple(0.1 / (1.0 + c) * (a + b) for a, b in zip(n1, n2))
+            press = tuple(p + 0.02 * (a + b) for p, a, b in zip(point, n1, n2))
+            slid = _along(press, _unit(_cross(n1, n2)), 0.1)
+            out_point = tuple(p - 0.05 * (a + b) for p, a, b in zip(slid, n1, n2))
+            path = (Segment(times[0], times[1], 'line', (0.0, 0.0, 0.0), press),
+                    Segment(times[2], times[3], 'line', press, slid),
+                    Segment(times[4], times[5], 'line', slid, out_point))
+            kind, env = 'corner', {**law, 'normal1_x': n1[0], 'normal1_y': n1[1],
+                                   'normal1_z': n1[2], 'offset1': 0.1, 'normal2_x': n2[0],
+                                   'normal2_y': n2[1], 'normal2_z': n2[2], 'offset2': 0.1}
+        out.append(NdScenario(
+            f'held_out_{i}_{kind}', f'held-out {kind}, {stiffness:g} N/m, {t_slide:g} s slide',
+            'cartesian', _CART, kind, env, (0.0, 0.0, 0.0), path, (times[2], times[3]),
+            times[5] + 0.2, guards=_GUARDS, prediction='model'))
+    return out
 
 
 def get_nd_scenario(name: str) -> NdScenario:
     """Look an N-DOF scenario up by name, with a clear error if unknown."""
-    try:
-        return NDOF_SCENARIOS[name]
-    except KeyError:
-        raise ParameterError(f'unknown N-DOF scenario {name!r}; expected one of '
-                             f'{", ".join(NDOF_SCENARIOS)}') from None
+    return NDOF_SCENARIOS.lookup(name)
 
 
 @dataclass
@@ -345,22 +408,22 @@ class NdTrajectory:
     variant: str
     dt: float
     slide: tuple[float, float]
-    time: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    x: np.ndarray
-    true_x: np.ndarray
-    fc: np.ndarray
-    fc_joint: np.ndarray
-    force: np.ndarray
-    applied: np.ndarray
-    applied_task: np.ndarray
-    passivation_joint: np.ndarray
-    passivation: np.ndarray
-    energy: np.ndarray
-    face_energy: np.ndarray
-    depth: np.ndarray
-    normal: np.ndarray
+    time: Array
+    q: Array
+    qd: Array
+    x: Array
+    true_x: Array
+    fc: Array
+    fc_joint: Array
+    force: Array
+    applied: Array
+    applied_task: Array
+    passivation_joint: Array
+    passivation: Array
+    energy: Array
+    face_energy: Array
+    depth: Array
+    normal: Array
     diverged: bool = False
     counters: dict[str, int] = field(default_factory=dict)
 
@@ -372,7 +435,7 @@ class NdTrajectory:
 def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
                 guards: NdGuards | None = None,
                 prediction: str | None = None) -> NdTrajectory:
-    """Run ``scenario`` with an N-DOF ``method`` (:data:`NDOF_METHODS`).
+    """Run ``scenario`` with a registered N-DOF ``method`` (:func:`nd_method_names`).
 
     The run stops early, flagged ``diverged``, if the tool leaves ``divergence_limit`` [m]
     around its start or the state stops being finite.
@@ -380,15 +443,13 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
     :param guards: instead of the scenario's (``guards`` or ``joint_guards`` by method).
     :param prediction: instead of the scenario's (:data:`edcc_ros.core.multidof.PREDICTIONS`).
     """
-    if method not in NDOF_METHODS:
-        raise ParameterError(f'unknown N-DOF method {method!r}; expected one of '
-                             f'{", ".join(NDOF_METHODS)}')
+    rule = NDOF_REGISTRY.lookup(method)
     env = scenario.make_environment()
     device = scenario.make_device()
     kin = device.kinematics
     nj, m, faces = device.joints, kin.task_dim, env.faces
     if guards is None:
-        guards = (scenario.guards if method == 'edcc_normal' or scenario.joint_guards is None
+        guards = (scenario.guards if rule.task_space_guards or scenario.joint_guards is None
                   else scenario.joint_guards)
     pas = MultiDofPassivator(scenario.dt, nj, method, variant, guards, faces,
                              inertia=scenario.inertia(),
@@ -459,7 +520,8 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
     trimmed = {name: col[:done] for name, col in cols.items()}
     return NdTrajectory(
         scenario=scenario.name, method=method, variant=variant, dt=scenario.dt,
-        slide=scenario.slide, time=np.arange(done) * scenario.dt, energy=energy[:done],
+        slide=scenario.slide, time=np.arange(done, dtype=np.float64) * scenario.dt,
+        energy=energy[:done],
         normal=normal[:done], diverged=diverged,
         counters={'velocity_guard': pas.velocity_guard_count,
                   'force_guard': pas.force_guard_count,

@@ -11,7 +11,13 @@ method (``none``, ``tdpa``, ``edcc_axis``, ``edcc_normal``) it writes into ``--o
   :mod:`edcc_ros.analysis.multidof`.
 
 Usage: ``reproduce_multidof --out DIR [--scenario NAME ...] [--method NAME ...]
-[--no-figures] [--max-damping B] [--velocity-threshold V] [--stiffness K]``
+[--no-figures] [--max-damping B] [--velocity-threshold V] [--stiffness K]
+[--prediction velocity|model] [--hand-damping B] [--held-out COUNT [--seed S]]``
+
+It prints the table of docs/multidof.md and a summary per method (passive runs, worst
+minimum energy, braking work against TDPA's). ``--held-out`` runs seeded random planes and
+corners instead of the four scenarios: the check of the constants on runs they were not
+chosen on.
 """
 
 from __future__ import annotations
@@ -21,13 +27,14 @@ from dataclasses import replace
 import json
 from pathlib import Path
 import sys
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from edcc_ros.analysis.multidof import nd_metrics, tangent_projector
-from edcc_ros.core.multidof import NDOF_METHODS
-from edcc_ros.core.multidof_scenarios import (get_nd_scenario, NDOF_SCENARIOS, NdTrajectory,
+from edcc_ros.analysis.multidof import ENERGY_TOLERANCE, nd_metrics, tangent_projector
+from edcc_ros.core.multidof import nd_method_names, PREDICTIONS
+from edcc_ros.core.multidof_scenarios import (get_nd_scenario, held_out_scenarios,
+                                              NDOF_SCENARIOS, NdScenario, NdTrajectory,
                                               simulate_nd)
 from edcc_ros.api.plotting import COLORS, format_value
 
@@ -39,7 +46,8 @@ COLUMNS = (('min_energy_j', 'min E [J]'), ('energy_below_tolerance_samples', 'E<
            ('tangential_braking_work_j', 'W_t [J]'), ('normal_passivation_work_j', 'W_n [J]'),
            ('slide_distance_m', 'slid [m]'), ('max_depth_m', 'max p [m]'),
            ('normal_oscillation_m', 'osc [m]'), ('contact_losses', 'losses'),
-           ('symmetry_index', 'asym'), ('diverged', 'diverged'))
+           ('symmetry_index', 'asym'), ('generated_power_w', 'gen [W]'),
+           ('diverged', 'diverged'))
 
 
 def force_components(tr: NdTrajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -96,12 +104,23 @@ def path_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
     return path
 
 
-def energy_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
+def _two_panels(runs: dict[str, NdTrajectory],
+                series: Callable[[NdTrajectory], tuple[np.ndarray, np.ndarray] | None]
+                ) -> tuple[Any, Any, Any]:
+    """A 1 x 2 figure with, for each run, ``series(run)`` (left, right) drawn over time."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for method, tr in runs.items():
-        for ax in axes:
-            ax.plot(tr.time, tr.energy, color=METHOD_COLORS[method], label=method, lw=1.0)
+        curves = series(tr)
+        if curves is None:
+            continue
+        for ax, y in zip(axes, curves):
+            ax.plot(tr.time, y, color=METHOD_COLORS.get(method, 'k'), label=method, lw=0.9)
+    return plt, fig, axes
+
+
+def energy_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
+    plt, fig, axes = _two_panels(runs, lambda tr: (tr.energy, tr.energy))
     axes[0].set_yscale('symlog', linthresh=1e-3)
     axes[0].set(title='energy E (symlog)', xlabel='time [s]', ylabel='E [J]')
     axes[1].set_ylim(-2e-3, 1e-2)
@@ -123,14 +142,8 @@ def _save(plt: Any, fig: Any, axes: Any, path: Path, title: str) -> Path:
 
 
 def passivation_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for method, tr in runs.items():
-        if method == 'none':
-            continue
-        normal, tangential = force_components(tr)
-        axes[0].plot(tr.time, normal, color=METHOD_COLORS[method], label=method, lw=0.8)
-        axes[1].plot(tr.time, tangential, color=METHOD_COLORS[method], label=method, lw=0.8)
+    plt, fig, axes = _two_panels(
+        runs, lambda tr: None if tr.method == 'none' else force_components(tr))
     slide = next(iter(runs.values())).slide
     for ax, title in zip(axes, ('along the normal, F_d . n [N]', 'tangential, |P_t F_d| [N]')):
         ax.axvspan(*slide, color='0.9', zorder=0)
@@ -148,23 +161,61 @@ def table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
     return '\n'.join('| ' + ' | '.join(r) + ' |' for r in rows)
 
 
+def summary(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Per method, over every scenario run: how many stayed passive (E >= -1e-4 J) and
+    bounded, the worst minimum energy, and the largest |W_t| over TDPA's where both ran."""
+    methods = list(dict.fromkeys(m for by in metrics.values() for m in by))
+    head = ['method', 'runs', 'E >= -1e-4 J', 'worst min E [J]', 'diverged',
+            'max abs W_t / W_t(tdpa)']
+    rows = [head, ['---'] * len(head)]
+    for method in methods:
+        ms = [by[method] for by in metrics.values() if method in by]
+        ratios = [abs(by[method]['tangential_braking_work_j'])
+                  / by['tdpa']['tangential_braking_work_j']
+                  for by in metrics.values() if method in by and 'tdpa' in by
+                  and by['tdpa'].get('tangential_braking_work_j', 0.0) > 0.0]
+        rows.append([method, str(len(ms)),
+                     str(sum(m['min_energy_j'] >= -ENERGY_TOLERANCE for m in ms)),
+                     format_value(min(m['min_energy_j'] for m in ms), 3),
+                     str(sum(bool(m['diverged']) for m in ms)),
+                     format_value(max(ratios), 3) if ratios else '-'])
+    return '\n'.join('| ' + ' | '.join(r) + ' |' for r in rows)
+
+
+def configure(sc: NdScenario, max_damping: float | None = None,
+              stiffness: float | None = None, velocity_threshold: float | None = None,
+              hand_damping: float | None = None) -> NdScenario:
+    """``sc`` with the command line's overrides (None keeps the scenario's value)."""
+    guards = sc.guards
+    if max_damping is not None:
+        guards = replace(guards, max_damping=max_damping)
+    if velocity_threshold is not None:
+        guards = replace(guards, velocity_threshold=velocity_threshold)
+    sc = replace(sc, guards=guards)
+    if stiffness is not None:
+        sc = replace(sc, environment_params={**sc.environment_params, 'stiffness': stiffness})
+    if hand_damping is not None:
+        sc = replace(sc, hand_damping=hand_damping)
+    return sc
+
+
 def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         figures: bool = True, max_damping: float | None = None,
         stiffness: float | None = None,
-        velocity_threshold: float | None = None) -> dict[str, Any]:
+        velocity_threshold: float | None = None, prediction: str | None = None,
+        hand_damping: float | None = None, held_out: int = 0,
+        seed: int = 0) -> dict[str, Any]:
+    """Run ``scenarios`` (or, with ``held_out`` > 0, that many held-out scenarios drawn
+    with ``seed`` instead) with ``methods``; write figures and metrics.json into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    chosen = (held_out_scenarios(held_out, seed) if held_out
+              else [get_nd_scenario(name) for name in scenarios])
     metrics: dict[str, dict[str, dict[str, Any]]] = {}
-    for i, name in enumerate(scenarios):
-        print(f'[{i + 1}/{len(scenarios)}] {name}', file=sys.stderr, flush=True)
-        sc = get_nd_scenario(name)
-        if max_damping is not None:
-            sc = replace(sc, guards=replace(sc.guards, max_damping=max_damping))
-        if velocity_threshold is not None:
-            sc = replace(sc, guards=replace(sc.guards, velocity_threshold=velocity_threshold))
-        if stiffness is not None:
-            sc = replace(sc, environment_params={**sc.environment_params,
-                                                 'stiffness': stiffness})
-        runs = {m: simulate_nd(sc, m) for m in methods}
+    for i, base in enumerate(chosen):
+        name = base.name
+        print(f'[{i + 1}/{len(chosen)}] {name}', file=sys.stderr, flush=True)
+        sc = configure(base, max_damping, stiffness, velocity_threshold, hand_damping)
+        runs = {m: simulate_nd(sc, m, prediction=prediction) for m in methods}
         metrics[name] = {m: nd_metrics(tr) for m, tr in runs.items()}
         if figures:
             path_figure(out / f'{name}_path.png', name, runs)
@@ -180,30 +231,45 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--out', type=Path, required=True, help='output directory')
     ap.add_argument('--scenario', action='append', choices=tuple(NDOF_SCENARIOS),
                     help='scenario(s) to run (default: all)')
-    ap.add_argument('--method', action='append', choices=NDOF_METHODS,
+    ap.add_argument('--method', action='append', choices=nd_method_names(),
                     help='method(s) to compare (default: all)')
     ap.add_argument('--no-figures', action='store_true', help='write metrics.json only')
     ap.add_argument('--max-damping', type=float, default=None, metavar='N*s/m',
                     help='override the task-space damping cap of every scenario (> 0; '
-                    'inf for none): the scan of docs/multidof.md, "Guards"')
+                    'inf for none)')
     ap.add_argument('--velocity-threshold', type=float, default=None, metavar='m/s',
                     help='override the task-space velocity threshold of every scenario '
                     '(>= 0, finite)')
     ap.add_argument('--stiffness', type=float, default=None, metavar='N/m',
                     help="override every scenario's wall stiffness (>= 0, finite)")
+    ap.add_argument('--prediction', choices=PREDICTIONS, default=None,
+                    help="override every scenario's prediction (velocity: eq. 8, the "
+                    'controller before the model prediction)')
+    ap.add_argument('--hand-damping', type=float, default=None, metavar='N*s/m',
+                    help="override every scenario's hand damper (>= 0, finite)")
+    ap.add_argument('--held-out', type=int, default=0, metavar='COUNT',
+                    help='instead of the scenarios, COUNT held-out planes and corners with '
+                    'seeded random normals, stiffnesses and slide speeds (1..10000)')
+    ap.add_argument('--seed', type=int, default=0, help='seed of --held-out')
     args = ap.parse_args(argv)
     if args.max_damping is not None and not args.max_damping > 0.0:
         ap.error(f'--max-damping must be > 0, got {args.max_damping!r}')
     if args.velocity_threshold is not None and not 0.0 <= args.velocity_threshold < float('inf'):
         ap.error(f'--velocity-threshold must be finite and >= 0, got {args.velocity_threshold!r}')
-    if args.stiffness is not None and not 0.0 <= args.stiffness < float('inf'):
-        ap.error(f'--stiffness must be finite and >= 0, got {args.stiffness!r}')
+    for flag, value in (('--stiffness', args.stiffness), ('--hand-damping', args.hand_damping)):
+        if value is not None and not 0.0 <= value < float('inf'):
+            ap.error(f'{flag} must be finite and >= 0, got {value!r}')
+    if not 0 <= args.held_out <= 10_000:
+        ap.error(f'--held-out must be 0..10000, got {args.held_out!r}')
     scenarios = args.scenario or list(NDOF_SCENARIOS)
-    methods = args.method or list(NDOF_METHODS)
+    methods = args.method or list(nd_method_names())
     doc = run(args.out, scenarios, methods, figures=not args.no_figures,
               max_damping=args.max_damping, stiffness=args.stiffness,
-              velocity_threshold=args.velocity_threshold)
+              velocity_threshold=args.velocity_threshold, prediction=args.prediction,
+              hand_damping=args.hand_damping, held_out=args.held_out, seed=args.seed)
     print(table(doc['scenarios']))
+    print()
+    print(summary(doc['scenarios']))
     print(f'\nwrote {args.out}/metrics.json' + ('' if args.no_figures else ' and figures'))
     return 0
 
