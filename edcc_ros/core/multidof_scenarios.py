@@ -245,13 +245,14 @@ def _press_slide(start: Vector, surface: Vector, normal: Vector, tangent: Vector
 
 _TIMES = (0.0, 0.4, 0.8, 1.8, 2.0, 2.4)
 _CART = {'mass': 0.2, 'damping': 0.0, 'max_effort': 100.0}
-#: Task-space guards: the 1-DOF default threshold (0.1 mm/s) and 50 N. No damping cap: the
-#: ``model`` prediction sizes f_d with the quadratic a held force obeys (docs/multidof.md,
-#: "Why the constant-velocity prediction loses energy"), which caps it where it should be.
-_GUARDS = NdGuards(velocity_threshold=1e-4, max_force=50.0)
+#: Task-space guards: the 1-DOF default threshold (0.1 mm/s), and a force cap at what the
+#: actuators can apply (the device's 100 N). No damping cap: the ``model`` prediction sizes
+#: f_d with the quadratic a held force obeys, whose maximiser caps it where it should be
+#: (docs/multidof.md, "Why the constant-velocity prediction loses energy").
+_GUARDS = NdGuards(velocity_threshold=1e-4, max_force=100.0)
 #: The arm's joint-space guards (TDPA and per-joint EDCC damp joint velocities): the task
-#: values over the 0.2 m links.
-_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-4, max_force=10.0)
+#: threshold over the 0.2 m links, and the joints' 20 N·m.
+_ARM_JOINT_GUARDS = NdGuards(velocity_threshold=5e-4, max_force=20.0)
 _WALL = {'stiffness': 18000.0, 'damping': 0.0}
 
 _N_WALL = _unit((2.0, 1.0, 2.0))

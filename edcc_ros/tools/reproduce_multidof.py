@@ -11,7 +11,7 @@ method (``none``, ``tdpa``, ``edcc_axis``, ``edcc_normal``) it writes into ``--o
   :mod:`edcc_ros.analysis.multidof`.
 
 Usage: ``reproduce_multidof --out DIR [--scenario NAME ...] [--method NAME ...]
-[--no-figures] [--max-damping B] [--velocity-threshold V] [--stiffness K]
+[--no-figures] [--max-damping B] [--max-force F] [--velocity-threshold V] [--stiffness K]
 [--prediction velocity|model] [--hand-damping B] [--held-out COUNT [--seed S]]``
 
 It prints the table of docs/multidof.md and a summary per method (passive runs, worst
@@ -184,9 +184,12 @@ def summary(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
 
 def configure(sc: NdScenario, max_damping: float | None = None,
               stiffness: float | None = None, velocity_threshold: float | None = None,
-              hand_damping: float | None = None) -> NdScenario:
+              hand_damping: float | None = None,
+              max_force: float | None = None) -> NdScenario:
     """``sc`` with the command line's overrides (None keeps the scenario's value)."""
     guards = sc.guards
+    if max_force is not None:
+        guards = replace(guards, max_force=max_force)
     if max_damping is not None:
         guards = replace(guards, max_damping=max_damping)
     if velocity_threshold is not None:
@@ -204,7 +207,7 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         stiffness: float | None = None,
         velocity_threshold: float | None = None, prediction: str | None = None,
         hand_damping: float | None = None, held_out: int = 0,
-        seed: int = 0) -> dict[str, Any]:
+        seed: int = 0, max_force: float | None = None) -> dict[str, Any]:
     """Run ``scenarios`` (or, with ``held_out`` > 0, that many held-out scenarios drawn
     with ``seed`` instead) with ``methods``; write figures and metrics.json into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -214,7 +217,8 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
     for i, base in enumerate(chosen):
         name = base.name
         print(f'[{i + 1}/{len(chosen)}] {name}', file=sys.stderr, flush=True)
-        sc = configure(base, max_damping, stiffness, velocity_threshold, hand_damping)
+        sc = configure(base, max_damping, stiffness, velocity_threshold, hand_damping,
+                       max_force)
         runs = {m: simulate_nd(sc, m, prediction=prediction) for m in methods}
         metrics[name] = {m: nd_metrics(tr) for m, tr in runs.items()}
         if figures:
@@ -237,6 +241,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--max-damping', type=float, default=None, metavar='N*s/m',
                     help='override the task-space damping cap of every scenario (> 0; '
                     'inf for none)')
+    ap.add_argument('--max-force', type=float, default=None, metavar='N',
+                    help='override the task-space force cap of every scenario (> 0; inf for '
+                    'none)')
     ap.add_argument('--velocity-threshold', type=float, default=None, metavar='m/s',
                     help='override the task-space velocity threshold of every scenario '
                     '(>= 0, finite)')
@@ -252,8 +259,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     'seeded random normals, stiffnesses and slide speeds (1..10000)')
     ap.add_argument('--seed', type=int, default=0, help='seed of --held-out')
     args = ap.parse_args(argv)
-    if args.max_damping is not None and not args.max_damping > 0.0:
-        ap.error(f'--max-damping must be > 0, got {args.max_damping!r}')
+    for flag, value in (('--max-damping', args.max_damping), ('--max-force', args.max_force)):
+        if value is not None and not value > 0.0:
+            ap.error(f'{flag} must be > 0, got {value!r}')
     if args.velocity_threshold is not None and not 0.0 <= args.velocity_threshold < float('inf'):
         ap.error(f'--velocity-threshold must be finite and >= 0, got {args.velocity_threshold!r}')
     for flag, value in (('--stiffness', args.stiffness), ('--hand-damping', args.hand_damping)):
@@ -266,7 +274,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc = run(args.out, scenarios, methods, figures=not args.no_figures,
               max_damping=args.max_damping, stiffness=args.stiffness,
               velocity_threshold=args.velocity_threshold, prediction=args.prediction,
-              hand_damping=args.hand_damping, held_out=args.held_out, seed=args.seed)
+              hand_damping=args.hand_damping, held_out=args.held_out, seed=args.seed,
+              max_force=args.max_force)
     print(table(doc['scenarios']))
     print()
     print(summary(doc['scenarios']))
