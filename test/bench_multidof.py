@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS
+from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS, PREDICTIONS
 import edcc_ros.core.multidof_scenarios as scenarios
 
 
@@ -43,8 +43,10 @@ def _copy(a: Any) -> Any:
     return a
 
 
-def time_method(method: str, inputs: list[tuple[Any, ...]]) -> float:
-    pas = MultiDofPassivator(1e-3, 3, method, faces=1)
+def time_method(method: str, inputs: list[tuple[Any, ...]],
+                prediction: str = 'velocity') -> float:
+    pas = MultiDofPassivator(1e-3, 3, method, faces=1, inertia=(0.2, 0.2, 0.2),
+                             prediction=prediction)
     t0 = time.process_time()
     for args in inputs:
         pas.step(*args)
@@ -75,12 +77,14 @@ def main() -> int:
     best: dict[str, float] = {}
     for _ in range(args.repeat):
         for method in NDOF_METHODS:
-            best[method] = min(best.get(method, 1.0), time_method(method, inputs))
+            for prediction in PREDICTIONS:
+                name = f'{method} {prediction}'
+                best[name] = min(best.get(name, 1.0), time_method(method, inputs, prediction))
         for name, flag in (('dot3 plain floats', False), ('dot3 numpy', True)):
             best[name] = min(best.get(name, 1.0), time_dots(vectors, flag))
     print(f'{len(inputs)} samples, best of {args.repeat}, load {os.getloadavg()[0]:.2f}')
     for name, t in best.items():
-        print(f'  {name:18s} {t * 1e6:7.2f} us/step')
+        print(f'  {name:22s} {t * 1e6:7.2f} us/step')
     return 0
 
 
