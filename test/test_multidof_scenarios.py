@@ -6,6 +6,8 @@ braking work, with a lower peak force. docs/multidof.md states what "where none 
 means as measured: a bounded limit cycle that generates energy without bound.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -144,3 +146,17 @@ def test_held_out_scenarios_stay_passive(method):
         tr = simulate_nd(sc, method)
         assert not tr.diverged, sc.name
         assert tr.energy.min() >= -1e-4, sc.name
+
+
+def test_without_the_hands_damper_none_diverges_and_the_passivated_slide_stays_bounded():
+    """docs/multidof.md, "Does none diverge?": with the hand's damper removed the
+    unpassivated oscillation grows to tenths of a metre; TDPA and EDCC-normal keep the
+    Cartesian slide passive and its depth within millimetres."""
+    sc = replace(get_nd_scenario('wall_3d_slide'), hand_damping=0.0)
+    m = {method: nd_metrics(simulate_nd(sc, method))
+         for method in ('none', 'tdpa', 'edcc_normal')}
+    assert m['none']['normal_oscillation_m'] > 0.1
+    assert m['none']['generated_power_w'] > 5.0
+    for method in ('tdpa', 'edcc_normal'):
+        assert m[method]['min_energy_j'] >= -1e-4
+        assert m[method]['max_depth_m'] < 5e-3
