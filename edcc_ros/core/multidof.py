@@ -43,6 +43,22 @@ magnitude (|f_d| for TDPA, per axis, |alpha_i| per face: a task-space force sinc
 direction): beyond ``2 m / dt`` a held damping force reverses the motion within the sample
 and injects the energy it was meant to absorb.
 
+**Prediction** (:data:`PREDICTIONS`). ``velocity`` is eq. 8: the displacement over the
+coming sample is ``qd dt``. It over-estimates what a resisting force absorbs by about
+``|f|^2 dt^2 / I`` per sample (the backward difference lags, and the held force decelerates
+the device within the sample), so TDPA, aiming at ``E_pred = 0``, ends each corrected sample
+below zero by that much. ``model``, given the joint inertias I, predicts the displacement
+``d0 = 2 dq[k] - dq[k-1] + W (f[k-2] - f_c)`` with ``W = dt^2 / (2 I)`` (exact for a mass
+under held forces and a constant hand) and sizes ``f_d = alpha u`` as the root nearest zero
+of the energy after the sample, which is concave in alpha:
+``E + f_c . d0 + alpha (u . d0 - f_c . W u) - alpha^2 u . W u``. TDPA's direction is then
+``u = I d0 / dt``, whose deceleration lies along the velocity for any inertia; EDCC's faces
+are solved together where their corrections couple. docs/multidof.md derives it all.
+
+**Methods are registered** (:func:`register_nd_method`, like the 1-DOF
+:func:`edcc_ros.core.passivation.register_method`): :class:`MultiDofPassivator` binds the
+method's ``control`` once, so a sample pays one call and no lookup.
+
 **Hot path.** :meth:`MultiDofPassivator.step` allocates nothing: inputs are read from the
 caller's sequences, outputs written into preallocated lists (``force``,
 ``passivation_force``), and the arithmetic is on plain floats because n <= 3 (docs/multidof.md,
