@@ -1,11 +1,13 @@
-"""A 1-DOF haptic device behind a pseudo-terminal (:mod:`edcc_ros.drivers.emulator`).
+"""A haptic device behind a pseudo-terminal (:mod:`edcc_ros.drivers.emulator`).
 
 Usage::
 
     device_emulator [--scenario pendulum] [--link /tmp/edcc_device] [--log commands.csv]
 
-It prints ``port: PATH`` and the driver parameters that match, then runs until SIGINT/SIGTERM
-(and then until its record ends at zero torque, at most 1 s).
+``--scenario`` is a 1-DOF scenario (a 1-axis device, protocol version 2) or an N-DOF scenario
+with a Cartesian device, e.g. ``wall_3d_slide`` (the 3-DOF device and the scenario's hand,
+protocol version 3). It prints ``port: PATH`` and the driver parameters that match, then runs
+until SIGINT/SIGTERM (and then until its record ends at zero torque, at most 1 s).
 With ``EDCC_ROS_RT_PRIORITY=N`` it runs under SCHED_FIFO N, as a device keeps its own clock
 (``run_experiment`` asks for 30, above the loop's 20).
 """
@@ -19,17 +21,19 @@ import time
 from typing import Sequence
 
 from edcc_ros.core.scenarios import SCENARIOS
-from edcc_ros.core.validation import ParameterError
-from edcc_ros.drivers.emulator import driver_parameters, save_record, scenario_emulator
-from edcc_ros.drivers.emulator import write_log
+from edcc_ros.drivers.emulator import (driver_parameters, EMULATED_ND_SCENARIOS,
+                                       nd_scenario_emulator, save_record, scenario_emulator,
+                                       write_log)
 from edcc_ros.runtime.realtime import apply_realtime_priority
 from edcc_ros.runtime.stopflag import StopFlag
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='device_emulator', description=__doc__.splitlines()[0])
-    ap.add_argument('--scenario', default='pendulum', choices=tuple(SCENARIOS),
-                    help='scenario whose plant, encoder resolution and effort limit to emulate')
+    ap.add_argument('--scenario', default='pendulum',
+                    choices=tuple(SCENARIOS) + EMULATED_ND_SCENARIOS,
+                    help='scenario whose plant (or N-DOF Cartesian device and hand), encoder '
+                    'resolution and effort limit to emulate')
     ap.add_argument('--link', default='', help='symlink to create for the pty (stable name)')
     ap.add_argument('--watchdog-ms', type=int, default=50,
                     help='device watchdog if the host asks for 0 [ms]')
@@ -40,8 +44,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--hold', action='store_true',
                     help='hold the plant still until SIGUSR1 (close the loop first)')
     args = ap.parse_args(argv)
-    emu = scenario_emulator(args.scenario, link=args.link or None,
-                            watchdog_ms=args.watchdog_ms, hold=args.hold)
+    make = nd_scenario_emulator if args.scenario in EMULATED_ND_SCENARIOS else scenario_emulator
+    emu = make(args.scenario, link=args.link or None, watchdog_ms=args.watchdog_ms,
+               hold=args.hold)
     # Plain attributes only in the handlers (no lock, no print): a second signal may
     # arrive inside the first handler (see edcc_ros.runtime.stopflag).
     stop = StopFlag()
@@ -60,6 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     emu.open_port()
     print(f'port: {emu.port}', flush=True)
+    print(f'axes: {emu.axes} (protocol version {emu.version})', flush=True)
     print('driver parameters: ' + ' '.join(
         f'{k}:={v}' for k, v in driver_parameters(emu).items()), flush=True)
     emu.start()
@@ -75,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the record ends at zero torque (the driver's last command, or the watchdog once
         # commands stop), at most 1 s.
         give_up = time.monotonic() + 1.0
-        while (not emu.hold and emu.sample_applied and emu.sample_applied[-1] != 0
+        while (not emu.hold and emu.energised
                and time.monotonic() < give_up):
             time.sleep(0.005)
     finally:

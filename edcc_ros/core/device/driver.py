@@ -20,15 +20,22 @@ interval that no command reached in time gets zero from the device. The delay th
 predicts across is then a constant, and a late command costs one interval of zero force
 (which does no work) instead of a stale force held over an interval it was not computed for.
 With D = 0 the device holds the newest command (the transport delay then varies with load).
+
+**Several joints.** Constructed with one :class:`JointConversion` per joint, the driver runs N
+joints: each has its own encoder resolution, effort limit, homing offset and velocity
+estimate, and a command is one effort per joint. Safety acts on all joints at once
+(:mod:`edcc_ros.core.device.safety`). The device must report as many axes in its handshake
+(``Backend.axes``), or the connection is refused. With one conversion everything is as for
+a 1-DOF device; :class:`Reading` then also carries joint 0 in its scalar fields.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 from edcc_ros.core.device.backend import Backend, DeviceSample, LinkError
 from edcc_ros.core.device.conversion import JointConversion
@@ -88,6 +95,8 @@ class DriverConfig:
 class Reading:
     """One sample for ``joint_states`` (reused; copy what you keep).
 
+    The scalar fields are joint 0's; the lists hold every joint's (length N).
+
     :param effort: joint effort the device applied over the interval that just ended.
     """
 
@@ -96,6 +105,15 @@ class Reading:
     position: float = 0.0
     velocity: float = 0.0
     effort: float = 0.0
+    joint_counts: list[int] = field(default_factory=lambda: [0])
+    positions: list[float] = field(default_factory=lambda: [0.0])
+    velocities: list[float] = field(default_factory=lambda: [0.0])
+    efforts: list[float] = field(default_factory=lambda: [0.0])
+
+    @classmethod
+    def for_joints(cls, joints: int) -> 'Reading':
+        return cls(joint_counts=[0] * joints, positions=[0.0] * joints,
+                   velocities=[0.0] * joints, efforts=[0.0] * joints)
 
 
 class DriverCore:
@@ -105,17 +123,26 @@ class DriverCore:
     :param monotonic: link timing clock [s].
     """
 
-    def __init__(self, backend: Backend, conversion: JointConversion, config: DriverConfig,
+    def __init__(self, backend: Backend,
+                 conversion: JointConversion | Sequence[JointConversion], config: DriverConfig,
                  clock: Callable[[], int] = time.time_ns,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         self.backend = backend
-        self.conversion = conversion
+        conversions = [conversion] if isinstance(conversion, JointConversion) \
+            else list(conversion)
+        if not conversions or not all(isinstance(c, JointConversion) for c in conversions):
+            raise ValueError('the driver needs one JointConversion per joint (at least one)')
+        #: One per joint: encoder, actuator, limit and homing of each.
+        self.conversions = conversions
+        self.joints = n = len(conversions)
         self.config = config
         self.clock = clock
         self.monotonic = monotonic
-        self.safety = SafetySupervisor(int(round(config.command_timeout * 1e9)))
-        self.estimator = VelocityEstimator(config.sample_period, config.velocity_cutoff_hz)
-        self.reading = Reading()
+        self.safety = SafetySupervisor(int(round(config.command_timeout * 1e9)), n)
+        self.estimators = [VelocityEstimator(config.sample_period, config.velocity_cutoff_hz)
+                           for _ in range(n)]
+        self.estimator = self.estimators[0]
+        self.reading = Reading.for_joints(n)
         self.link_state = DISCONNECTED
         self.link_message = 'not connected yet'
         self.device_description = ''
@@ -144,14 +171,17 @@ class DriverCore:
         self._delay = config.command_delay
         self._lock = threading.RLock()
         self._latest_ns = 0
-        self._last_counts = 0
+        self._last_counts = [0] * n
+        self._zeros = [0.0] * n
+        self._command = [0.0] * n          # on_command's saturated commands
+        self._last_sent_cmd = [0.0] * n
+        self._last_sent_enable = False
         self._have_sample = False
         self._last_sample_time = 0.0
         self._next_attempt = 0.0
         self._last_status = 0
         self._write_error = ''
         self._sent_since_sample = False
-        self._last_sent = (False, 0.0)
         # A command must answer a sample this driver published: a stamp from anywhere else
         # (another graph on the same ROS domain, a replayed bag) would arm the watchdog
         # with a meaningless time, or worse, pass for a fresh command. A ring of stamps and
@@ -162,6 +192,33 @@ class DriverCore:
         self._latest_mono = 0
         self._ring_next = 0
         self._latest_seq = 0
+
+    @property
+    def conversion(self) -> JointConversion:
+        """Joint 0's conversion (the only one of a 1-DOF driver)."""
+        return self.conversions[0]
+
+    @conversion.setter
+    def conversion(self, value: JointConversion) -> None:
+        self.set_conversions([value] + self.conversions[1:])
+
+    def set_conversions(self, conversions: Sequence[JointConversion]) -> None:
+        """Replace every joint's conversion (e.g. a new ``max_effort``); the device's own
+        limits follow."""
+        if len(conversions) != self.joints:
+            raise ValueError(f'{self.joints} joints need as many conversions, '
+                             f'got {len(conversions)}')
+        with self._lock:
+            self.conversions = list(conversions)
+            if self.connected:
+                self._send_limits_locked()
+
+    def _send_limits_locked(self) -> None:
+        try:
+            self.backend.set_limits([c.effort_limit / c.full_scale_effort
+                                     for c in self.conversions])
+        except LinkError as exc:
+            self._write_error = str(exc) or 'write failed'
 
     # -- connection ------------------------------------------------------------------------
     @property
@@ -181,6 +238,11 @@ class DriverCore:
         except LinkError as exc:
             self.link_message = f'connect failed: {exc}'
             return False
+        if self.backend.axes != self.joints:
+            self.backend.close()
+            self.link_message = (f'connect refused: the device has {self.backend.axes} axes, '
+                                 f'the driver {self.joints} joints')
+            return False
         with self._lock:
             self.device_description = desc
             self.link_state = CONNECTED
@@ -190,11 +252,13 @@ class DriverCore:
             self._last_sample_time = self.monotonic()
             self._last_status = 0
             self._write_error = ''
-            self.estimator.reset()
+            for est in self.estimators:
+                est.reset()
             self.safety.link_lost(self._latest_ns)   # starts disabled, without a command
             if self.connections == 1 and self.config.auto_enable:
                 self.safety.set_enabled(True, self._latest_ns)
-            self._send_locked(False, 0.0)
+            self._send_limits_locked()
+            self._send_locked(False, self._zeros)
         return self.connected
 
     def _link_lost(self, reason: str) -> None:
@@ -206,7 +270,7 @@ class DriverCore:
             self.link_message = f'link lost: {reason}'
             self.safety.link_lost(self._latest_ns)
             try:
-                self.backend.write_command(False, 0.0)   # best effort; the link may be gone
+                self.backend.write_commands(False, self._zeros)   # best effort; link may be gone
             except Exception:  # noqa: BLE001 - the device watchdog covers a dead link
                 pass
             self.backend.close()
@@ -242,26 +306,33 @@ class DriverCore:
         self._last_sample_time = mono = self.monotonic()
         mono_ns = int(mono * 1e9)
         self.samples += 1
-        conv = self.conversion
-        position = conv.position(sample.counts)
-        est = self.estimator
-        if sample.skipped and self._have_sample:
-            self.skipped_samples += sample.skipped
-            if sample.skipped <= MAX_BRIDGED:
-                # Bridge lost samples so the backward difference spans the right time.
-                prev = conv.position(self._last_counts)
-                n = sample.skipped + 1
-                for i in range(1, n):
-                    est.update(prev + (position - prev) * i / n)
-            else:
-                est.reset()
-        velocity = est.update(position)
+        r = self.reading
+        skipped = sample.skipped if self._have_sample else 0
+        if skipped:
+            self.skipped_samples += skipped
+        axis_counts = sample.axis_counts
+        for j in range(self.joints):
+            conv = self.conversions[j]
+            counts = axis_counts[j] if axis_counts else sample.counts
+            position = conv.position(counts)
+            est = self.estimators[j]
+            if skipped:
+                if skipped <= MAX_BRIDGED:
+                    # Bridge lost samples so the backward difference spans the right time.
+                    prev = conv.position(self._last_counts[j])
+                    n = skipped + 1
+                    for i in range(1, n):
+                        est.update(prev + (position - prev) * i / n)
+                else:
+                    est.reset()
+            r.joint_counts[j] = counts
+            r.positions[j] = position
+            r.velocities[j] = est.update(position)
         status = sample.status
         rising = status & ~self._last_status
         self._last_status = status
         if rising & STATUS_WATCHDOG:
             self.device_watchdog_trips += 1
-        r = self.reading
         with self._lock:
             if self._have_sample and mono_ns - self._latest_mono > self.max_sample_gap_ns:
                 self.max_sample_gap_ns = mono_ns - self._latest_mono
@@ -280,25 +351,39 @@ class DriverCore:
             self._ring_mono[i] = mono_ns
             self._ring_next = (i + 1) % PUBLISHED_KEPT
             self._latest_seq = sample.seq
-            self._last_counts = sample.counts
             self._have_sample = True
-            out = self.safety.output(mono_ns)
-            self.safety.published(mono_ns)
-            if self._delay and self.safety.active and out[0]:
+            safety = self.safety
+            enable = safety.output(mono_ns)
+            safety.published(mono_ns)
+            if self._delay and safety.active and enable:
                 # Timed: each command went out when it arrived, for its own interval. A
                 # re-send would be for an interval already past (the device drops it).
                 pass
-            elif not self._sent_since_sample or out != self._last_sent:
+            elif not self._sent_since_sample or self._output_changed(enable):
                 # Once per sample at least (the device watchdog's keep-alive), and at once
                 # when the output changed; not twice when a fresh command already went out.
-                self._send_locked(*out)
+                self._send_locked(enable, safety.out)
             self._sent_since_sample = False
             r.stamp_ns = now_ns
-            r.counts = sample.counts
-            r.position = position
-            r.velocity = velocity
-            r.effort = conv.effort(sample.applied)
+            axis_applied = sample.axis_applied
+            for j in range(self.joints):
+                self._last_counts[j] = r.joint_counts[j]
+                r.efforts[j] = self.conversions[j].effort(
+                    axis_applied[j] if axis_applied else sample.applied)
+            r.counts = r.joint_counts[0]
+            r.position = r.positions[0]
+            r.velocity = r.velocities[0]
+            r.effort = r.efforts[0]
         return r
+
+    def _output_changed(self, enable: bool) -> bool:
+        if enable != self._last_sent_enable:
+            return True
+        out, last = self.safety.out, self._last_sent_cmd
+        for j in range(self.joints):
+            if out[j] != last[j]:
+                return True
+        return False
 
     def _sample_index(self, stamp_ns: int) -> int:
         """The ring index of the published sample stamped ``stamp_ns``, or -1 (newest first:
@@ -313,24 +398,42 @@ class DriverCore:
                 return -1      # stamps increase: it is not further back either
         return -1
 
-    def _send_locked(self, enable: bool, command: float, apply_at: int = -1) -> None:
+    def _send_locked(self, enable: bool, commands: Sequence[float], apply_at: int = -1) -> None:
         if not self.connected:
             return
         try:
-            self.backend.write_command(enable, command, apply_at)
+            self.backend.write_commands(enable, commands, apply_at)
             self.commands_sent += 1
             self._sent_since_sample = True
-            self._last_sent = (enable, command)
+            self._last_sent_enable = enable
+            last = self._last_sent_cmd
+            for j in range(self.joints):
+                last[j] = commands[j]
         except LinkError as exc:
             # Handled by the loop thread, which owns the backend's lifetime.
             self._write_error = str(exc) or 'write failed'
 
-    def on_command(self, stamp_ns: int, effort: float) -> str:
-        """A command answering sample ``stamp_ns`` (joint effort [N·m or N]): saturate,
-        check, and send at once (the loop re-sends it each sample while it is fresh)."""
-        command, saturated = self.conversion.command(effort)
+    def on_command(self, stamp_ns: int, effort: float | Sequence[float]) -> str:
+        """A command answering sample ``stamp_ns`` (joint effort [N·m or N], one per joint,
+        or a number for a 1-joint driver): saturate each, check, and send at once. A command
+        with the wrong number of efforts, or any of them not finite, is dropped whole."""
         with self._lock:
-            i = self._sample_index(stamp_ns) if math.isfinite(effort) else -1
+            saturated = 0
+            valid = True
+            command = self._command
+            if isinstance(effort, (int, float)):
+                valid = self.joints == 1 and math.isfinite(effort)
+                command[0], sat = self.conversions[0].command(effort)
+                saturated += sat
+            elif len(effort) != self.joints:
+                valid = False
+            else:
+                for j in range(self.joints):
+                    e = effort[j]
+                    valid = valid and math.isfinite(e)
+                    command[j], sat = self.conversions[j].command(e)
+                    saturated += sat
+            i = self._sample_index(stamp_ns) if valid else -1
             if i < 0:
                 self.safety.dropped_commands += 1
                 return DROPPED
@@ -342,9 +445,8 @@ class DriverCore:
                                          else -1)
             if verdict == DROPPED:
                 return verdict
-            if saturated:
-                self.saturation_count += 1
-            enable, out = self.safety.output(self._latest_mono)
+            self.saturation_count += saturated
+            enable = self.safety.output(self._latest_mono)
             if self._delay and enable and self.safety.active:
                 apply_at = (seq + self._delay) & 0xFFFF
                 if samples_ahead(apply_at, self._latest_seq) <= 0:
@@ -353,7 +455,7 @@ class DriverCore:
                 else:
                     self._send_locked(True, command, apply_at)
             else:
-                self._send_locked(enable, out)
+                self._send_locked(enable, self.safety.out)
         return verdict
 
     def fail(self, exc: BaseException) -> None:
@@ -369,7 +471,7 @@ class DriverCore:
             self.safety.link_lost(self._latest_ns)
             if self.connected:
                 try:
-                    self.backend.write_command(False, 0.0)
+                    self.backend.write_commands(False, self._zeros)
                 except LinkError:
                     pass
                 self.link_state = DISCONNECTED
@@ -383,13 +485,13 @@ class DriverCore:
                 return False, f'not connected ({self.link_message})'
             ok, msg = self.safety.set_enabled(enable, self._latest_ns)
             if not enable:
-                self._send_locked(False, 0.0)
+                self._send_locked(False, self._zeros)
             return ok, msg
 
     def emergency_stop(self) -> tuple[bool, str]:
         with self._lock:
             self.safety.emergency_stop(self._latest_ns)
-            self._send_locked(False, 0.0)
+            self._send_locked(False, self._zeros)
         return True, 'emergency stop latched: zero torque, disabled; reset, then enable'
 
     def reset(self) -> tuple[bool, str]:
@@ -397,16 +499,19 @@ class DriverCore:
             return True, self.safety.reset(self._latest_ns)
 
     def set_zero(self) -> tuple[bool, str]:
-        """Homing: the current encoder count becomes position 0. Only while disabled, so the
-        environment cannot see the position jump under torque."""
+        """Homing: the current encoder count of every joint becomes its position 0. Only while
+        disabled, so the environment cannot see the position jump under torque."""
         with self._lock:
             if self.safety.enabled:
                 return False, 'disable first: homing moves the position under the controller'
             if not self._have_sample:
                 return False, 'no sample from the device yet'
-            self.conversion = self.conversion.with_zero(self._last_counts)
-            self.estimator.reset()
-            return True, f'zero set at encoder count {self._last_counts}'
+            self.conversions = [c.with_zero(k)
+                                for c, k in zip(self.conversions, self._last_counts)]
+            for est in self.estimators:
+                est.reset()
+            counts = ', '.join(str(k) for k in self._last_counts)
+            return True, f'zero set at encoder count {counts}'
 
     # -- diagnostics -----------------------------------------------------------------------
     def status(self) -> dict[str, int | float | str]:
@@ -432,5 +537,9 @@ class DriverCore:
                 'max_sample_gap_ms': round(self.max_sample_gap_ns * 1e-6, 3),
                 'zero_offset_counts': self.conversion.zero_offset_counts,
             }
+            if self.joints > 1:
+                out['joints'] = self.joints
+                for j, c in enumerate(self.conversions[1:], 1):
+                    out[f'zero_offset_counts_{j}'] = c.zero_offset_counts
             out.update(self.backend.counters())
             return out

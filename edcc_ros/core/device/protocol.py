@@ -1,10 +1,17 @@
-"""The edcc serial protocol, version 2: frames, CRC, payload codecs (docs/serial-protocol.md).
+"""The edcc serial protocol, versions 2 and 3: frames, CRC, codecs (docs/serial-protocol.md).
 
 A frame is ``A5 5A TYPE LEN PAYLOAD[LEN] CRC_LO CRC_HI``. The CRC is CRC-16/CCITT-FALSE over
 ``TYPE LEN PAYLOAD``; every multi-byte field is little-endian (as on the common MCUs, so
 firmware can copy a packed struct). :class:`FrameDecoder` is incremental: feed it whatever
 bytes arrived, take out complete frames; on any inconsistency it drops one byte and scans for
 the next sync pair, so a corrupted or truncated frame costs at most that frame.
+
+Version 2 carries one axis; version 3 carries N = 1..:data:`MAX_AXES` axes per frame, with
+N told by the device in its HELLO_ACK_N. A host asks for version 3 first and falls back to
+version 2 when the device answers with a plain HELLO_ACK, so a device of today runs exactly
+today's frames. The N-axis codecs write into preallocated frames (:class:`CommandNFrame`,
+:class:`SampleNFrame`) and decode into preallocated objects, so a 1 kHz loop allocates no
+container per sample for them.
 
 Both sides use this module: the driver (host side) and the emulator (device side).
 """
@@ -13,9 +20,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import struct
-from typing import Mapping
+from typing import Mapping, Sequence
 
+#: The 1-axis protocol (today's frames).
 PROTOCOL_VERSION = 2
+#: The N-axis protocol; a host that speaks it also speaks version 2.
+PROTOCOL_VERSION_N = 3
+#: Most axes a version 3 frame carries: SAMPLE_N is 9 + 6 N bytes, at most MAX_PAYLOAD.
+MAX_AXES = 6
 SYNC = b'\xa5\x5a'
 #: Largest payload any frame type of version 2 has, with room for additive growth.
 MAX_PAYLOAD = 48
@@ -28,6 +40,11 @@ COMMAND = 0x02
 GOODBYE = 0x03
 HELLO_ACK = 0x81
 SAMPLE = 0x82
+# Version 3 (N axes).
+COMMAND_N = 0x04
+LIMITS = 0x05
+HELLO_ACK_N = 0x83
+SAMPLE_N = 0x84
 
 # COMMAND flags.
 FLAG_ENABLE = 0x01
@@ -40,6 +57,7 @@ STATUS_FAULT = 0x04        # a device-side fault (amplifier, over-current, limit
 STATUS_RX_ERROR = 0x08     # the device rejected a frame since the previous sample
 STATUS_MISSED = 0x10       # timed mode, no command was due for the interval before: 0 applied
 STATUS_LATE = 0x20         # a timed command arrived after its sample since the previous one
+STATUS_LIMITED = 0x40      # v3: the device clipped a command to its LIMITS since the previous
 
 #: Timed commands a device keeps waiting for their sample (apply_at at most this far ahead).
 TIMED_WINDOW = 8
@@ -50,6 +68,13 @@ COMMAND_FULL_SCALE = 32767
 _HELLO = struct.Struct('<BHH')          # version, sample_period_us, watchdog_ms
 _COMMAND = struct.Struct('<HBhH')       # seq, flags, command, apply_at
 _SAMPLE = struct.Struct('<HIihBH')      # seq, t_us, counts, applied, status, last_cmd_seq
+_HELLO_N = struct.Struct('<BHHB')       # version, sample_period_us, watchdog_ms, axes
+_COMMAND_N = struct.Struct('<HBH')      # seq, flags, apply_at; then i16 command[N]
+_SAMPLE_N = struct.Struct('<HIBH')      # seq, t_us, status, last_cmd_seq; i32 counts[N],
+#                                         then i16 applied[N]
+_I16 = struct.Struct('<h')
+_U16 = struct.Struct('<H')
+_I32 = struct.Struct('<i')
 
 #: Payload length of every frame type of version 2.
 PAYLOAD_LENGTHS: dict[int, int] = {
@@ -59,6 +84,34 @@ PAYLOAD_LENGTHS: dict[int, int] = {
 #: Frame types each side accepts.
 HOST_RECEIVES: dict[int, int] = {t: PAYLOAD_LENGTHS[t] for t in (HELLO_ACK, SAMPLE)}
 DEVICE_RECEIVES: dict[int, int] = {t: PAYLOAD_LENGTHS[t] for t in (HELLO, COMMAND, GOODBYE)}
+
+
+def check_axes(axes: int) -> int:
+    """``axes`` if a version 3 frame can carry it, else a one-line ValueError."""
+    if isinstance(axes, bool) or int(axes) != axes or not 1 <= axes <= MAX_AXES:
+        raise ValueError(f'a device has 1..{MAX_AXES} axes, got {axes!r}')
+    return int(axes)
+
+
+def command_n_length(axes: int) -> int:
+    """COMMAND_N payload length for ``axes`` axes."""
+    return _COMMAND_N.size + 2 * check_axes(axes)
+
+
+def sample_n_length(axes: int) -> int:
+    """SAMPLE_N payload length for ``axes`` axes."""
+    return _SAMPLE_N.size + 6 * check_axes(axes)
+
+
+def host_receives_n(axes: int) -> dict[int, int]:
+    """What a version 3 host accepts in a session with ``axes`` axes (and while it
+    negotiates: both acknowledgements)."""
+    return {**HOST_RECEIVES, HELLO_ACK_N: _HELLO_N.size, SAMPLE_N: sample_n_length(axes)}
+
+
+def device_receives_n(axes: int) -> dict[int, int]:
+    """What a version 3 device of ``axes`` axes accepts (the version 2 frames too)."""
+    return {**DEVICE_RECEIVES, COMMAND_N: command_n_length(axes), LIMITS: 2 * axes}
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -189,6 +242,140 @@ def decode_sample(payload: bytes) -> Sample:
     return Sample(*_SAMPLE.unpack(payload))
 
 
+@dataclass(frozen=True)
+class HelloN:
+    """HELLO_ACK_N (device -> host, version 3): the values in effect and the axis count."""
+
+    version: int
+    sample_period_us: int
+    watchdog_ms: int
+    axes: int
+
+
+def encode_hello_n(hello: HelloN) -> bytes:
+    return encode_frame(HELLO_ACK_N, _HELLO_N.pack(
+        hello.version, hello.sample_period_us, hello.watchdog_ms, hello.axes))
+
+
+def decode_hello_n(payload: bytes) -> HelloN:
+    return HelloN(*_HELLO_N.unpack(payload))
+
+
+def _seal(frame: bytearray) -> bytearray:
+    """Write the CRC of a complete frame buffer into its last two bytes."""
+    end = len(frame) - 2
+    _U16.pack_into(frame, end, crc16_ccitt_false(memoryview(frame)[2:end]))
+    return frame
+
+
+def _frame_buffer(frame_type: int, length: int) -> bytearray:
+    frame = bytearray(OVERHEAD + length)
+    frame[0:2] = SYNC
+    frame[2] = frame_type
+    frame[3] = length
+    return frame
+
+
+def encode_limits(limits: Sequence[int]) -> bytes:
+    """LIMITS: per axis the largest |command| the device may apply, 0..COMMAND_FULL_SCALE."""
+    check_axes(len(limits))
+    return encode_frame(LIMITS, b''.join(
+        _U16.pack(max(0, min(COMMAND_FULL_SCALE, int(v)))) for v in limits))
+
+
+def decode_limits(payload: bytes) -> list[int]:
+    return [_U16.unpack_from(payload, 2 * j)[0] for j in range(len(payload) // 2)]
+
+
+class CommandNFrame:
+    """A reusable COMMAND_N frame of ``axes`` axes: :meth:`pack` rewrites it in place.
+
+    ``frame`` is the bytes to send (valid until the next :meth:`pack`).
+    """
+
+    def __init__(self, axes: int) -> None:
+        self.axes = check_axes(axes)
+        self.frame = _frame_buffer(COMMAND_N, command_n_length(axes))
+
+    def pack(self, seq: int, enable: bool, commands: Sequence[int],
+             apply_at: int = -1) -> bytearray:
+        """Like :func:`encode_command`, one command per axis (each clipped to full scale)."""
+        flags = FLAG_ENABLE if enable else 0
+        if apply_at >= 0:
+            flags |= FLAG_TIMED
+        f = self.frame
+        _COMMAND_N.pack_into(f, 4, seq & 0xFFFF, flags, apply_at & 0xFFFF if apply_at >= 0 else 0)
+        off = 4 + _COMMAND_N.size
+        for j in range(self.axes):
+            _I16.pack_into(f, off + 2 * j, clamp_command(commands[j]))
+        return _seal(f)
+
+
+class CommandN:
+    """A decoded COMMAND_N, overwritten in place by :meth:`decode` (``command`` per axis)."""
+
+    def __init__(self, axes: int) -> None:
+        self.axes = check_axes(axes)
+        self.seq = 0
+        self.enable = False
+        self.timed = False
+        self.apply_at = 0
+        self.command = [0] * axes
+
+    def decode(self, payload: bytes | bytearray | memoryview) -> 'CommandN':
+        seq, flags, apply_at = _COMMAND_N.unpack_from(payload)
+        self.seq, self.apply_at = seq, apply_at
+        self.enable, self.timed = bool(flags & FLAG_ENABLE), bool(flags & FLAG_TIMED)
+        off = _COMMAND_N.size
+        cmd = self.command
+        for j in range(self.axes):
+            cmd[j] = _I16.unpack_from(payload, off + 2 * j)[0]
+        return self
+
+
+class SampleNFrame:
+    """A reusable SAMPLE_N frame of ``axes`` axes (device side): :meth:`pack` in place."""
+
+    def __init__(self, axes: int) -> None:
+        self.axes = check_axes(axes)
+        self.frame = _frame_buffer(SAMPLE_N, sample_n_length(axes))
+
+    def pack(self, seq: int, timestamp_us: int, status: int, last_command_seq: int,
+             counts: Sequence[int], applied: Sequence[int]) -> bytearray:
+        f, n = self.frame, self.axes
+        _SAMPLE_N.pack_into(f, 4, seq & 0xFFFF, timestamp_us & 0xFFFFFFFF, status & 0xFF,
+                            last_command_seq & 0xFFFF)
+        off = 4 + _SAMPLE_N.size
+        for j in range(n):
+            _I32.pack_into(f, off + 4 * j, counts[j])
+            _I16.pack_into(f, off + 4 * n + 2 * j, clamp_command(applied[j]))
+        return _seal(f)
+
+
+class SampleN:
+    """A decoded SAMPLE_N, overwritten in place by :meth:`decode` (``counts`` and
+    ``applied`` per axis; fields as :class:`Sample`)."""
+
+    def __init__(self, axes: int) -> None:
+        self.axes = check_axes(axes)
+        self.seq = 0
+        self.timestamp_us = 0
+        self.status = 0
+        self.last_command_seq = 0
+        self.counts = [0] * axes
+        self.applied = [0] * axes
+
+    def decode(self, payload: bytes | bytearray | memoryview) -> 'SampleN':
+        self.seq, self.timestamp_us, self.status, self.last_command_seq = \
+            _SAMPLE_N.unpack_from(payload)
+        n, off = self.axes, _SAMPLE_N.size
+        counts, applied = self.counts, self.applied
+        for j in range(n):
+            counts[j] = _I32.unpack_from(payload, off + 4 * j)[0]
+            applied[j] = _I16.unpack_from(payload, off + 4 * n + 2 * j)[0]
+        return self
+
+
 class FrameDecoder:
     """Incremental frame parser with resynchronisation and error counters.
 
@@ -210,6 +397,10 @@ class FrameDecoder:
     def reset(self) -> None:
         """Drop buffered bytes (after a reconnect); counters are kept."""
         self._buf.clear()
+
+    def accept(self, accepted: Mapping[int, int]) -> None:
+        """Accept these frame types and lengths from now on (a version 3 session's N)."""
+        self._accepted = dict(accepted)
 
     @property
     def buffered(self) -> int:

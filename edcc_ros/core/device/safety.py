@@ -15,6 +15,10 @@ latched, and a fresh command has arrived since the last enable or reset. Faults 
 * emergency stop: latches and also disables, so after the reset an explicit enable is needed;
 * any fault the driver latches (device fault, an exception in the loop).
 
+With several joints the command is one per joint and every rule acts on all of them at
+once: a command is taken whole or dropped whole, and every zero (watchdog, stop, disable,
+fault, link loss) zeroes every joint.
+
 Losing the link disables (an explicit enable is needed after the reconnect) without latching.
 
 Commands are matched to samples by stamp (docs/interfaces.md): a command answers the sample
@@ -29,6 +33,7 @@ blinds it.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 ACCEPTED = 'ok'
 LATE = 'late'
@@ -36,15 +41,21 @@ DROPPED = 'dropped'
 
 
 class SafetySupervisor:
-    """Decides, from commands, services and time, the (enable, command) pair to send.
+    """Decides, from commands, services and time, the enable flag and commands to send.
 
     :param command_timeout_ns: command watchdog timeout [ns]; > 0.
+    :param joints: commands per sample (one per joint).
     """
 
-    def __init__(self, command_timeout_ns: int) -> None:
+    def __init__(self, command_timeout_ns: int, joints: int = 1) -> None:
         if command_timeout_ns <= 0:
             raise ValueError(f'command_timeout must be > 0, got {command_timeout_ns!r} ns')
+        if isinstance(joints, bool) or int(joints) != joints or joints < 1:
+            raise ValueError(f'joints must be an integer >= 1, got {joints!r}')
         self.command_timeout_ns = int(command_timeout_ns)
+        self.joints = int(joints)
+        #: What :meth:`output` decided, one command per joint in [-1, 1] (overwritten).
+        self.out = [0.0] * self.joints
         self.enabled = False
         self.fault = ''
         self.watchdog_trips = 0
@@ -54,13 +65,15 @@ class SafetySupervisor:
         self._armed = False            # a fresh command arrived since the last enable/reset
         self._stamp_ns = -1            # stamp of the command held
         self._owed_ns = -1             # oldest published sample not answered yet; -1: none
-        self._command = 0.0            # the command held, actuator units in [-1, 1]
+        self._command = [0.0] * self.joints   # the command held, actuator units in [-1, 1]
         self._min_stamp_ns = 0         # commands must answer a sample at or after this
 
     # -- commands --------------------------------------------------------------------------
-    def accept(self, stamp_ns: int, command: float, latest_sample_ns: int,
+    def accept(self, stamp_ns: int, command: float | Sequence[float], latest_sample_ns: int,
                owed_since_ns: int = -1) -> str:
-        """Offer a command (actuator units, already saturated) answering sample ``stamp_ns``.
+        """Offer a command (actuator units, already saturated; one per joint, or a number
+        for one joint) answering sample ``stamp_ns``. It is dropped whole if any joint's is
+        not finite or beyond [-1, 1].
 
         :param latest_sample_ns: stamp of the newest sample published.
         :param owed_since_ns: if ``stamp_ns`` is not the newest, when the sample after it
@@ -69,12 +82,17 @@ class SafetySupervisor:
             trip, never a later one).
         :returns: :data:`ACCEPTED`, :data:`LATE` (accepted) or :data:`DROPPED`.
         """
-        if (not math.isfinite(command) or abs(command) > 1.0 or stamp_ns > latest_sample_ns
+        if (not self._valid(command) or stamp_ns > latest_sample_ns
                 or stamp_ns <= self._stamp_ns or stamp_ns < self._min_stamp_ns):
             self.dropped_commands += 1
             return DROPPED
         self._stamp_ns = stamp_ns
-        self._command = command
+        held = self._command
+        if isinstance(command, (int, float)):
+            held[0] = float(command)
+        else:
+            for j in range(self.joints):
+                held[j] = command[j]
         self._armed = True
         if stamp_ns < latest_sample_ns:
             if owed_since_ns >= 0:
@@ -84,26 +102,46 @@ class SafetySupervisor:
         self._owed_ns = -1
         return ACCEPTED
 
+    def _valid(self, command: float | Sequence[float]) -> bool:
+        if isinstance(command, (int, float)):
+            return self.joints == 1 and math.isfinite(command) and abs(command) <= 1.0
+        if len(command) != self.joints:
+            return False
+        for c in command:
+            if not (math.isfinite(c) and abs(c) <= 1.0):
+                return False
+        return True
+
     def published(self, now_ns: int) -> None:
         """A sample went to the controller at ``now_ns`` (watchdog clock): it owes an answer
         from now, unless it owes one for an earlier sample already."""
         if self._owed_ns < 0:
             self._owed_ns = now_ns
 
-    def output(self, now_ns: int) -> tuple[bool, float]:
-        """(amplifier enable, command in [-1, 1]) to send at a sample that came at ``now_ns``
-        (watchdog clock), before it is :meth:`published`."""
+    def output(self, now_ns: int) -> bool:
+        """The amplifier enable flag to send at a sample that came at ``now_ns`` (watchdog
+        clock), before it is :meth:`published`; the commands go into :attr:`out`."""
+        out = self.out
         if not self.enabled or self.fault:
-            return False, 0.0
+            return self._zero(False)
         if not self._armed:
-            return True, 0.0
+            return self._zero(True)
         if self._owed_ns >= 0 and now_ns - self._owed_ns > self.command_timeout_ns:
             self.watchdog_trips += 1
             self.latch('command watchdog: a sample unanswered for '
                        f'{(now_ns - self._owed_ns) * 1e-6:.3g} ms, timeout '
                        f'{self.command_timeout_ns * 1e-9:.3g} s')
-            return False, 0.0
-        return True, self._command
+            return self._zero(False)
+        held = self._command
+        for j in range(self.joints):
+            out[j] = held[j]
+        return True
+
+    def _zero(self, enable: bool) -> bool:
+        out = self.out
+        for j in range(self.joints):
+            out[j] = 0.0
+        return enable
 
     @property
     def active(self) -> bool:
@@ -113,7 +151,7 @@ class SafetySupervisor:
     # -- state changes ---------------------------------------------------------------------
     def _forget_command(self, latest_sample_ns: int) -> None:
         self._armed = False
-        self._command = 0.0
+        self._clear_command()
         self._min_stamp_ns = latest_sample_ns + 1
         self._owed_ns = -1
 
@@ -121,7 +159,12 @@ class SafetySupervisor:
         """Latch a fault: zero torque until :meth:`reset`. The first reason is kept."""
         if not self.fault:
             self.fault = reason or 'fault'
-        self._command = 0.0
+        self._clear_command()
+
+    def _clear_command(self) -> None:
+        held = self._command
+        for j in range(self.joints):
+            held[j] = 0.0
 
     def set_enabled(self, enable: bool, latest_sample_ns: int) -> tuple[bool, str]:
         """``~/enable``: refused while a fault is latched. Returns (success, message)."""
