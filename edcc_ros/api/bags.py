@@ -78,7 +78,7 @@ def bag_paths(path: Path) -> list[Path]:
                 return (int(m.group(1)) if m else -1, p.name)
             return sorted(parts, key=index)
     raise ParameterError(f'{path} is not a complete bag (no metadata.yaml); a bag cut off by '
-                     f'SIGKILL can be recovered with `recover_bag {path} NEW`')
+                         f'SIGKILL can be recovered with `recover_bag {path} NEW`')
 
 
 def deserialize(raw: bytes | memoryview, msgtype: str) -> Any:
@@ -135,7 +135,7 @@ def _namespace(readers: Sequence[Reader], namespace: str | None, where: Path) ->
                   if c.topic.endswith('/joint_states')}
     if len(found) != 1:
         raise ParameterError(f'{where}: expected one joint_states topic, found '
-                         f'{sorted(found) or "none"}; choose one with --namespace')
+                             f'{sorted(found) or "none"}; choose one with --namespace')
     return found.pop()
 
 

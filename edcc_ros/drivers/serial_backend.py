@@ -15,6 +15,7 @@ import time
 from typing import Any, Callable, Sequence
 
 from edcc_ros.core.device.backend import Backend, DeviceSample, LinkError
+from edcc_ros.core.validation import ParameterError
 from edcc_ros.core.device.protocol import (COMMAND_FULL_SCALE, CommandNFrame, decode_hello,
                                            decode_hello_n, decode_sample, encode_command,
                                            encode_frame, encode_hello, encode_limits,
@@ -66,10 +67,10 @@ class SerialBackend(Backend):
         self.baudrate = int(baudrate)
         self.handshake_timeout = float(handshake_timeout)
         if not self.handshake_timeout > 0.0:
-            raise ValueError(f'handshake_timeout must be > 0 s, got {handshake_timeout!r}')
+            raise ParameterError(f'handshake_timeout must be > 0 s, got {handshake_timeout!r}')
         if str(protocol) not in (str(PROTOCOL_VERSION), str(PROTOCOL_VERSION_N)):
-            raise ValueError(f'protocol must be {PROTOCOL_VERSION} or {PROTOCOL_VERSION_N}, '
-                             f'got {protocol!r}')
+            raise ParameterError(f'protocol must be {PROTOCOL_VERSION} or '
+                                 f'{PROTOCOL_VERSION_N}, got {protocol!r}')
         self.max_version = int(protocol)
         #: The version of the session (after :meth:`open`).
         self.version = PROTOCOL_VERSION
