@@ -417,7 +417,6 @@ class DeviceEmulator:
         self.tick += 1
 
 
-<<<<<<< HEAD
 def device_energy_n(emulator: DeviceEmulator) -> tuple[list[list[float]], list[float]]:
     """(positions per axis, energy) per sample from the device's own record: the energy
     absorbed by the controller, ``E[k] = E[k-1] + sum_j f_j[k-1] (q_j[k] - q_j[k-1])`` (eq. 1
@@ -438,8 +437,6 @@ def device_energy_n(emulator: DeviceEmulator) -> tuple[list[list[float]], list[f
     return qs, energy
 
 
-=======
->>>>>>> main
 def device_energy(emulator: DeviceEmulator) -> tuple[list[float], list[float]]:
     """(positions of axis 0, energy of all axes) per sample: :func:`device_energy_n`; for a
     1-axis device, the positions and eq. 1's energy."""
