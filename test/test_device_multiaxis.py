@@ -374,8 +374,8 @@ def test_three_axes_over_a_pty_timed_commands_and_watchdogs_zero_every_axis(tmp_
         _, energy = device_energy_n(emu)
         assert len(energy) == len(emu.sample_counts) // 3 and all(map(math.isfinite, energy))
         params = driver_parameters(emu)
-        assert params['joint_names'] == '[joint_0,joint_1,joint_2]'
-        assert params['max_effort'].count(',') == 2
+        assert params['joint_names'] == "['x','y','z']"
+        assert params['max_effort_per_joint'].count(',') == 2
     finally:
         core.shutdown()
         emu.stop()

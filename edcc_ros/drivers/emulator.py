@@ -488,6 +488,8 @@ def nd_scenario_emulator(scenario: str, *, link: str | None = None, watchdog_ms:
                           watchdog_ms, hold=hold)
 
 
+#: Joint names of an emulated Cartesian device's axes.
+_AXIS_NAMES = ('x', 'y', 'z', 'a', 'b', 'c')
 #: N-DOF scenarios whose device the emulator runs.
 EMULATED_ND_SCENARIOS = tuple(name for name, s in NDOF_SCENARIOS.items()
                               if s.device == 'cartesian')
@@ -496,21 +498,25 @@ EMULATED_ND_SCENARIOS = tuple(name for name, s in NDOF_SCENARIOS.items()
 def driver_parameters(emulator: DeviceEmulator) -> dict[str, str]:
     """The ``device_driver`` parameters that match ``emulator`` (``port`` once it is open).
 
-    With several axes the per-joint values are lists, and ``joint_names`` names them.
+    With several axes: ``joint_names`` (the Cartesian axes x, y, z) and each conversion
+    parameter as its ``*_per_joint`` list.
     """
     def each(f: Callable[[JointConversion], object], text: Callable[[object], str]) -> str:
         values = [text(f(c)) for c in emulator.conversions]
         return values[0] if emulator.axes == 1 else '[' + ','.join(values) + ']'
     out = {'port': emulator.port, 'rate_hz': str(1e6 / emulator.period_us)}
+    suffix = ''
     if emulator.axes > 1:
-        out['joint_names'] = '[' + ','.join(f'joint_{j}' for j in range(emulator.axes)) + ']'
-    out.update({
-        'pulses_per_rev': each(lambda c: c.pulses_per_rev, str),
-        'decoding': each(lambda c: c.decoding, str),
-        'transmission_ratio': each(lambda c: c.transmission_ratio, repr),
-        'torque_constant': each(lambda c: c.torque_constant, str),
-        'amplifier_scale': each(lambda c: c.amplifier_scale, repr),
-        'max_effort': each(lambda c: c.max_effort, str)})
+        # Quoted: ROS parameter YAML reads a bare y as a boolean (YAML 1.1).
+        out['joint_names'] = '[' + ','.join(f"'{n}'" for n in _AXIS_NAMES[:emulator.axes]) + ']'
+        suffix = '_per_joint'
+    out.update({name + suffix: each(f, text) for name, f, text in (
+        ('pulses_per_rev', lambda c: c.pulses_per_rev, str),
+        ('decoding', lambda c: c.decoding, str),
+        ('transmission_ratio', lambda c: c.transmission_ratio, repr),
+        ('torque_constant', lambda c: c.torque_constant, repr),
+        ('amplifier_scale', lambda c: c.amplifier_scale, repr),
+        ('max_effort', lambda c: c.max_effort, repr))})
     return out
 
 

@@ -1,4 +1,4 @@
-"""``device_driver``: a real 1-DOF device behind the topics of ``sim_device``.
+"""``device_driver``: a real device (1 or N joints) behind the topics of ``sim_device``.
 
 Publishes ``joint_states`` (encoder position, velocity estimate, effort the device applied over
 the last interval) and applies ``effort_command``, real-time QoS (docs/interfaces.md), so the
@@ -13,6 +13,14 @@ shutdown, on any exception in the loop and on a link error; after a reconnect it
 disabled until enabled. ``~/set_zero`` (Trigger) homes the encoder while disabled.
 ``~/diagnostics`` (DiagnosticArray, 1 Hz): link state, frame and CRC errors, late commands,
 watchdog trips, saturation count and more.
+
+**N joints.** Unset, ``joint_names`` leaves one joint named ``joint_name``, exactly as a
+1-DOF driver. Set (e.g. ``[x, y, z]``), it makes N joints: ``joint_states`` carries N
+positions, velocities and efforts, ``effort_command`` must carry N efforts (names empty or
+``joint_names``), and the device must report N axes in its handshake (protocol version 3,
+docs/serial-protocol.md), or the connection is refused with the reason. Each conversion
+parameter applies to every joint unless its ``*_per_joint`` list gives one value per joint.
+Every safety rule acts on all joints at once.
 """
 
 from __future__ import annotations
@@ -22,22 +30,27 @@ import threading
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from edcc_ros.runtime import transport
 from edcc_ros.core.device.conversion import DECODINGS, JointConversion
-from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
-from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore, Reading
+from edcc_ros.core.device.protocol import MAX_AXES, TIMED_WINDOW
 from edcc_ros.drivers import backend_class, make_backend, parse_options
 from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
                                    fed_in_process, GraphNode, joint_message, REALTIME_QOS, run,
-                                   SampleIntake, set_stamp, stamp_ns, user_values)
+                                   SampleIntake, set_stamp, stamp_ns, Throttle, user_values)
 
 #: Parameters that may change while running (all others are read-only).
-_MUTABLE = ('max_effort', 'command_timeout')
+_MUTABLE = ('max_effort', 'max_effort_per_joint', 'command_timeout')
+#: The conversion parameters, in JointConversion's order, each with a ``*_per_joint`` list.
+_CONVERSION = ('pulses_per_rev', 'decoding', 'transmission_ratio', 'direction',
+               'zero_offset_counts', 'torque_constant', 'amplifier_scale', 'max_effort')
+_INTEGER = ('pulses_per_rev', 'decoding', 'direction', 'zero_offset_counts')
 
 
 class DeviceDriver(GraphNode):
@@ -48,11 +61,14 @@ class DeviceDriver(GraphNode):
         self._declare()
         v = self._params.start()
         self.joint_name: str = v['joint_name']
+        self.joint_names = self._names(v)
         with user_values():
             backend = make_backend(v['backend'], v['port'], v['baudrate'], v['backend_options'])
-            self.core = DriverCore(backend, self._conversion(v), self._config(v))
+            self.core = DriverCore(backend, self._conversions(v), self._config(v))
         self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
                                          self.joint_name, unnamed_ok=True)
+        self._malformed_nd = 0
+        self._malformed_log = Throttle(1.0)
         self._duration_ns = int(round(v['duration'] * 1e9))
         self._first_ns = -1
         self._pub = self.create_publisher(JointState, 'joint_states', REALTIME_QOS)
@@ -65,7 +81,7 @@ class DeviceDriver(GraphNode):
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/set_zero', self._on_set_zero)
         self.create_timer(1.0, self.publish_diagnostics)
-        self._msg = joint_message([self.joint_name], 'position', 'velocity', 'effort')
+        self._msg = joint_message(self.joint_names, 'position', 'velocity', 'effort')
         self._state = self._fault = ''
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name='device_driver_rt',
@@ -87,6 +103,9 @@ class DeviceDriver(GraphNode):
         d('rate_hz', 1000.0, 'device sample rate asked for in the handshake [Hz]',
           read_only=True, low=16.0, high=10000.0)
         d('joint_name', 'joint', 'joint name in joint_states', read_only=True)
+        d('joint_names', Parameter.Type.STRING_ARRAY, f'N joints (1..{MAX_AXES}), their names '
+          'in joint_states; unset: one joint named joint_name. The device must report as '
+          'many axes', read_only=True)
         d('duration', 0.0, 'stop after this long from the first sample [s]; 0 runs until '
           'stopped', read_only=True, low=0.0, high=1e7)
         d('pulses_per_rev', dc.pulses_per_rev, 'encoder lines per motor revolution',
@@ -125,12 +144,31 @@ class DeviceDriver(GraphNode):
           'sample k acts over exactly [k+D, k+D+1], an interval no command reached in time '
           "gets zero [samples]; 0: the device holds the newest command. Set the passivation's "
           'command_delay to the same D', read_only=True, low=0, high=TIMED_WINDOW)
+        for name in _CONVERSION:
+            d(f'{name}_per_joint', Parameter.Type.INTEGER_ARRAY if name in _INTEGER
+              else Parameter.Type.DOUBLE_ARRAY, f'N joints: {name} of each joint, in the order '
+              f'of joint_names; unset: {name} for every joint', read_only=name not in _MUTABLE)
 
     @staticmethod
-    def _conversion(v: dict[str, Any]) -> JointConversion:
-        return JointConversion(v['pulses_per_rev'], v['decoding'], v['transmission_ratio'],
-                               v['direction'], v['zero_offset_counts'], v['torque_constant'],
-                               v['amplifier_scale'], v['max_effort'])
+    def _names(v: dict[str, Any]) -> list[str]:
+        names = v['joint_names']
+        return [v['joint_name']] if names is None else [str(n) for n in names]
+
+    @classmethod
+    def _conversions(cls, v: dict[str, Any]) -> list[JointConversion]:
+        """One conversion per joint: each parameter's ``*_per_joint`` value, else its own."""
+        n = len(cls._names(v))
+        out = []
+        for j in range(n):
+            values = []
+            for name in _CONVERSION:
+                each = v[f'{name}_per_joint']
+                if each is not None and len(each) != n:
+                    raise ParameterError(f'{name}_per_joint needs one value per joint ({n}), '
+                                         f'got {len(each)}')
+                values.append(v[name] if each is None else each[j])
+            out.append(JointConversion(*values))
+        return out
 
     @staticmethod
     def _config(v: dict[str, Any]) -> DriverConfig:
@@ -147,6 +185,12 @@ class DeviceDriver(GraphNode):
             raise ParameterError(f'decoding must be 1, 2 or 4, got {value!r}')
         elif name == 'direction' and value not in (1, -1):
             raise ParameterError(f'direction must be +1 or -1, got {value!r}')
+        elif name == 'joint_names' and value is not None:
+            names = [str(n) for n in value]
+            if not 1 <= len(names) <= MAX_AXES or len(set(names)) != len(names) \
+                    or not all(names):
+                raise ParameterError(f'joint_names must be 1..{MAX_AXES} distinct non-empty '
+                                     f'names, got {names}')
         elif name in ('command_delay', 'backend') and pending['command_delay']:
             if not backend_class(pending['backend']).timed_commands:
                 raise ParameterError(f'command_delay={pending["command_delay"]} needs a '
@@ -156,15 +200,18 @@ class DeviceDriver(GraphNode):
             if pending['command_timeout'] < 1.0 / pending['rate_hz']:
                 raise ParameterError('command_timeout must be at least one sample period')
         # Whatever the parameter, the whole set must still make a valid device.
-        self._conversion(pending)
+        self._conversions(pending)
         self._config(pending)
 
     def _apply(self, changes: dict[str, Any]) -> None:
         core = getattr(self, 'core', None)
         if core is None:
             return
-        if 'max_effort' in changes:
-            core.conversion = replace(core.conversion, max_effort=changes['max_effort'])
+        if 'max_effort' in changes or 'max_effort_per_joint' in changes:
+            pending = {**self._params.values, **changes}
+            limits = [c.max_effort for c in self._conversions(pending)]
+            core.set_conversions([replace(c, max_effort=m)
+                                  for c, m in zip(core.conversions, limits)])
         if 'command_timeout' in changes:
             core.safety.command_timeout_ns = int(round(changes['command_timeout'] * 1e9))
 
@@ -193,7 +240,7 @@ class DeviceDriver(GraphNode):
                             # connect() itself is rate-limited; do not spin meanwhile.
                             self._stop.wait(0.01)
                         continue
-                    self._publish(r.stamp_ns, r.position, r.velocity, r.effort)
+                    self._publish(r)
                 except Exception as exc:  # noqa: BLE001 - zero torque first, then report
                     core.fail(exc)
                     self.get_logger().error(f'loop exception, torque zeroed, fault latched: '
@@ -216,12 +263,15 @@ class DeviceDriver(GraphNode):
             if self._fault:
                 log.error(f'fault latched, torque zero until ~/reset: {self._fault}')
 
-    def _publish(self, stamp: int, position: float, velocity: float, effort: float) -> None:
+    def _publish(self, r: Reading) -> None:
         msg = self._msg
+        stamp = r.stamp_ns
         set_stamp(msg.header.stamp, stamp)
-        msg.position[0] = position
-        msg.velocity[0] = velocity
-        msg.effort[0] = effort
+        position, velocity, effort = msg.position, msg.velocity, msg.effort
+        for j in range(self.core.joints):
+            position[j] = r.positions[j]
+            velocity[j] = r.velocities[j]
+            effort[j] = r.efforts[j]
         self._pub.publish(msg)
         if self._duration_ns:
             if self._first_ns < 0:
@@ -231,13 +281,29 @@ class DeviceDriver(GraphNode):
                 self._stop.set()
 
     def _on_command(self, msg: JointState) -> None:
-        if self._commands_in.accept(msg):
-            self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+        if self.core.joints == 1:
+            if self._commands_in.accept(msg):
+                self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+        elif self._nd_command_ok(msg):
+            self.core.on_command(stamp_ns(msg.header.stamp), msg.effort)
+
+    def _nd_command_ok(self, msg: JointState) -> bool:
+        """N joints: N finite efforts, names empty or ``joint_names`` (counted, throttled
+        warning otherwise; the core drops a non-finite one itself too)."""
+        effort, names = msg.effort, msg.name
+        ok = len(effort) == len(self.joint_names) and (not names or names == self.joint_names)
+        if not ok:
+            self._malformed_nd += 1
+            if self._malformed_log.ready():
+                self.get_logger().warning(
+                    f'dropping malformed effort_command ({len(effort)} efforts, names '
+                    f'{list(names)}; expected {len(self.joint_names)}, {self.joint_names})')
+        return ok
 
     @property
     def bad_commands(self) -> int:
         """Malformed effort commands dropped."""
-        return self._commands_in.rejected
+        return self._commands_in.rejected + self._malformed_nd
 
     # -- services --------------------------------------------------------------------------
     def _respond(self, response: Any, result: tuple[bool, str], what: str) -> Any:
