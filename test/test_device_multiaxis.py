@@ -341,12 +341,15 @@ def test_three_axes_over_a_pty_timed_commands_and_watchdogs_zero_every_axis(tmp_
             if applied == sent[answered]:
                 exact += 1
             else:
-                assert applied == [0, 0, 0] and status & STATUS_MISSED, (k, applied)
+                # Zero: no timed command in time (MISSED), or a host stall tripped the
+                # device's watchdog.
+                assert applied == [0, 0, 0] and status & (STATUS_MISSED | STATUS_WATCHDOG), \
+                    (k, applied, status)
         assert checked > 500 and exact > checked // 2, (exact, checked)
         assert emu.limited == 0 and emu.rejected == 0
         # The host goes silent while the motor is energised: the device zeroes every axis.
         assert any(emu.sample_applied[-3:])
-        trips = emu.watchdog_trips
+        trips, host_trips = emu.watchdog_trips, core.device_watchdog_trips
         silent = time.monotonic() + 2.0
         while emu.watchdog_trips == trips and time.monotonic() < silent:
             time.sleep(0.005)
@@ -364,13 +367,17 @@ def test_three_axes_over_a_pty_timed_commands_and_watchdogs_zero_every_axis(tmp_
             r = core.run_once()
             if r is not None and backend._dev_sample.status & STATUS_WATCHDOG:
                 flagged.append(list(r.efforts))
-        assert core.device_watchdog_trips == 1 and len(flagged) >= 2
+        assert core.device_watchdog_trips == host_trips + 1 and len(flagged) >= 2
         assert all(e == [0.0, 0.0, 0.0] for e in flagged[1:])
         assert core.safety.fault.startswith('command watchdog')
-        for _ in range(5):
+        after = 0
+        while after < 5 and time.monotonic() < latched + 2.0:
             r = core.run_once()
-            assert r is not None and r.efforts == [0.0] * 3
-            assert not backend._dev_sample.status & STATUS_ENABLED
+            if r is not None:
+                after += 1
+                assert r.efforts == [0.0] * 3
+                assert not backend._dev_sample.status & STATUS_ENABLED
+        assert after == 5
         _, energy = device_energy_n(emu)
         assert len(energy) == len(emu.sample_counts) // 3 and all(map(math.isfinite, energy))
         params = driver_parameters(emu)

@@ -92,20 +92,26 @@ def run_emulator(events):
 
 
 def run_sketch(events, tmp_path):
+    return frames(sketch_output(events, tmp_path))
+
+
+def sketch_output(events, tmp_path, defines=()):
+    """The bytes the sketch, built with ``-D`` each of ``defines``, sends for ``events``."""
     gxx = shutil.which('g++')
     if gxx is None:
         # CI's machines have g++: there a missing compiler is a broken set-up, not a reason.
         if os.environ.get('CI', '').lower() in ('true', '1'):
             pytest.fail('CI must build the firmware sketch, and there is no g++')
         pytest.skip('no g++ on this machine: the sketch cannot be built')
-    exe = tmp_path / 'edcc_device'
+    exe = tmp_path / ('edcc_device' + ''.join(f'_{d}' for d in defines))
     stubs = ROOT / 'test' / 'firmware'
-    subprocess.run([gxx, '-std=c++17', '-O1', '-Wall', '-Werror', '-I', str(stubs),
-                    '-I', str(ROOT / 'firmware' / 'edcc_device'), str(stubs / 'harness.cpp'),
-                    '-o', str(exe)], check=True, capture_output=True, text=True)
+    subprocess.run([gxx, '-std=c++17', '-O1', '-Wall', '-Werror', *(f'-D{d}' for d in defines),
+                    '-I', str(stubs), '-I', str(ROOT / 'firmware' / 'edcc_device'),
+                    str(stubs / 'harness.cpp'), '-o', str(exe)],
+                   check=True, capture_output=True, text=True)
     script = ''.join(f'{us} {data.hex() or "-"}\n' for us, data in events)
     out = subprocess.run([str(exe)], input=script, check=True, capture_output=True, text=True)
-    return frames(bytes.fromhex(out.stdout.strip()))
+    return bytes.fromhex(out.stdout.strip())
 
 
 def test_the_sketch_applies_and_flags_every_interval_as_the_device_loop(tmp_path):

@@ -6,10 +6,7 @@ device must reject, and silences that trip the watchdog, over more than 2^16 sam
 SAMPLE_N of the two must agree in what each axis applied and in its status flags.
 """
 
-import os
 import random
-import shutil
-import subprocess
 
 from edcc_ros.core.device.conversion import conversion_for
 from edcc_ros.core.device.protocol import (CommandNFrame, device_receives_n, encode_command,
@@ -19,8 +16,7 @@ from edcc_ros.core.device.protocol import (CommandNFrame, device_receives_n, enc
                                            STATUS_MISSED, STATUS_RX_ERROR, STATUS_WATCHDOG)
 from edcc_ros.core.plants import LinearPlant
 from edcc_ros.drivers.emulator import DeviceEmulator
-import pytest
-from test_firmware import ROOT
+from test_firmware import sketch_output
 
 AXES = 3
 FLAGS = (STATUS_ENABLED | STATUS_WATCHDOG | STATUS_MISSED | STATUS_LATE | STATUS_LIMITED
@@ -100,27 +96,10 @@ def run_emulator(events):
     return frames(emu.out)
 
 
-def run_sketch(events, tmp_path):
-    gxx = shutil.which('g++')
-    if gxx is None:
-        if os.environ.get('CI', '').lower() in ('true', '1'):
-            pytest.fail('CI must build the firmware sketch, and there is no g++')
-        pytest.skip('no g++ on this machine: the sketch cannot be built')
-    exe = tmp_path / 'edcc_device3'
-    stubs = ROOT / 'test' / 'firmware'
-    subprocess.run([gxx, '-std=c++17', '-O1', '-Wall', '-Werror', f'-DNUM_AXES={AXES}',
-                    '-I', str(stubs), '-I', str(ROOT / 'firmware' / 'edcc_device'),
-                    str(stubs / 'harness.cpp'), '-o', str(exe)],
-                   check=True, capture_output=True, text=True)
-    script = ''.join(f'{us} {data.hex() or "-"}\n' for us, data in events)
-    out = subprocess.run([str(exe)], input=script, check=True, capture_output=True, text=True)
-    return frames(bytes.fromhex(out.stdout.strip()))
-
-
 def test_the_3_axis_sketch_applies_and_flags_every_interval_as_the_emulator(tmp_path):
     events = host_script(seed=5)
     emulator = run_emulator(events)
-    sketch = run_sketch(events, tmp_path)
+    sketch = frames(sketch_output(events, tmp_path, (f'NUM_AXES={AXES}',)))
     assert emulator[0][0] == HELLO_ACK_N and len(emulator) == TICKS + 1
     status = [s[2] for s in emulator[1:]]
     for flag in (STATUS_MISSED, STATUS_LATE, STATUS_WATCHDOG, STATUS_LIMITED,

@@ -237,9 +237,12 @@ class SerialBackend(Backend):
         for j in range(s.axes):
             counts[j] = s.counts[j]
             applied[j] = s.applied[j] / COMMAND_FULL_SCALE
-        out.seq, out.timestamp_us, out.status, out.skipped = (s.seq, s.timestamp_us, s.status,
-                                                              gap)
-        out.counts, out.applied = counts[0], applied[0]
+        out.seq = s.seq
+        out.timestamp_us = s.timestamp_us
+        out.status = s.status
+        out.skipped = gap
+        out.counts = counts[0]
+        out.applied = applied[0]
         return out
 
     def write_command(self, enable: bool, command: float, apply_at: int = -1) -> None:
