@@ -70,6 +70,8 @@ device_driver:                  # real hardware (docs/device-driver.md); replace
     backend_options: ''         # key=value,... for the backend's constructor
     rate_hz: 1000.0             # [Hz] device sample rate asked for in the handshake
     joint_name: joint
+    joint_names: [joint]        # 2..6 names (quoted: 'y' is a boolean in YAML) for N joints,
+                                # each conversion parameter then also as <name>_per_joint
     duration: 0.0               # [s]; 0 runs until stopped
     pulses_per_rev: 1024        # encoder lines per motor revolution
     decoding: 4                 # 1 | 2 | 4 counts per line

@@ -47,10 +47,14 @@ def test_three_joints_published_commanded_and_zeroed_together(tmp_path, procs, r
         # The device applied the commands on every axis (to_wire of each over full scale).
         ros.spin_until(lambda: any(r.commands and all(r.commands) for r in emu.commands()),
                        10.0, 'a 3-axis command with all three nonzero')
-        full = [c.effort_limit for c in emu.conversions]
-        applied = [e for _, _, e in states[-50:]]
-        assert all(e[0] == pytest.approx(0.5, abs=1e-3 * full[0]) and
-                   e[1] == pytest.approx(-0.25, abs=1e-3 * full[1]) for e in applied[-10:])
+        # Each published effort is what the device applied: the command (to the wire's
+        # resolution) on every axis, or zero on every axis where a timed command came late.
+        step = [c.full_scale_effort / 32767 for c in emu.conversions]
+        command = [0.5, -0.25, 0.125]
+        applied = [e for _, _, e in states[-100:]]
+        hits = [all(abs(e[j] - command[j]) <= step[j] for j in range(3)) for e in applied]
+        assert all(h or e == [0.0] * 3 for h, e in zip(hits, applied)), applied
+        assert sum(hits) > len(applied) // 2
         # A command with one effort for three joints is dropped and counted.
         out1 = JointState()
         out1.header.stamp = ros.node.get_clock().now().to_msg()

@@ -147,7 +147,8 @@ class DeviceEmulator:
         self._sample_n = SampleNFrame(self.axes)
         self._counts = [0] * self.axes
         self._applied = [0] * self.axes
-        self._values = [0] * self.axes
+        self._values = [0] * self.axes     # the commands applied, clipped
+        self._wire = [0]                     # a 1-axis COMMAND's command, as received
         self._rx_errors_seen = 0
         self._t0 = time.monotonic()
         self._next_tick = 0.0
@@ -323,8 +324,8 @@ class DeviceEmulator:
             self._next_tick = now + self.period_us * 1e-6
         elif frame_type == COMMAND and self.axes == 1:
             cmd = decode_command(payload)
-            self._values[0] = cmd.command
-            self._command(now, cmd.seq, cmd.enable, cmd.timed, cmd.apply_at, self._values)
+            self._wire[0] = cmd.command
+            self._command(now, cmd.seq, cmd.enable, cmd.timed, cmd.apply_at, self._wire)
         elif frame_type == COMMAND_N and self.session_version >= PROTOCOL_VERSION_N:
             c = self._command_n.decode(payload)
             self._command(now, c.seq, c.enable, c.timed, c.apply_at, c.command)

@@ -14,13 +14,15 @@ disabled until enabled. ``~/set_zero`` (Trigger) homes the encoder while disable
 ``~/diagnostics`` (DiagnosticArray, 1 Hz): link state, frame and CRC errors, late commands,
 watchdog trips, saturation count and more.
 
-**N joints.** Unset, ``joint_names`` leaves one joint named ``joint_name``, exactly as a
-1-DOF driver. Set (e.g. ``[x, y, z]``), it makes N joints: ``joint_states`` carries N
-positions, velocities and efforts, ``effort_command`` must carry N efforts (names empty or
-``joint_names``), and the device must report N axes in its handshake (protocol version 3,
-docs/serial-protocol.md), or the connection is refused with the reason. Each conversion
-parameter applies to every joint unless its ``*_per_joint`` list gives one value per joint.
-Every safety rule acts on all joints at once.
+**N joints.** With one name (the default), ``joint_names`` leaves one joint named
+``joint_name``: the 1-DOF driver, with the parameters it always had. With N >= 2 names (e.g.
+``['x', 'y', 'z']``, quoted: ROS parameter YAML reads a bare y as a boolean) the driver has N
+joints: ``joint_states`` carries N positions, velocities and efforts, ``effort_command`` must
+carry N efforts (names empty or ``joint_names``), and the device must report N axes in its
+handshake (protocol version 3, docs/serial-protocol.md), or the connection is refused with
+the reason. Each conversion parameter then has a ``*_per_joint`` list, one value per joint,
+by default the scalar parameter's value for every joint. Every safety rule acts on all
+joints at once.
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ import threading
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
@@ -46,11 +47,10 @@ from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOS
                                    SampleIntake, set_stamp, stamp_ns, Throttle, user_values)
 
 #: Parameters that may change while running (all others are read-only).
-_MUTABLE = ('max_effort', 'max_effort_per_joint', 'command_timeout')
+_MUTABLE = ('max_effort', 'command_timeout')
 #: The conversion parameters, in JointConversion's order, each with a ``*_per_joint`` list.
 _CONVERSION = ('pulses_per_rev', 'decoding', 'transmission_ratio', 'direction',
                'zero_offset_counts', 'torque_constant', 'amplifier_scale', 'max_effort')
-_INTEGER = ('pulses_per_rev', 'decoding', 'direction', 'zero_offset_counts')
 
 
 class DeviceDriver(GraphNode):
@@ -103,9 +103,9 @@ class DeviceDriver(GraphNode):
         d('rate_hz', 1000.0, 'device sample rate asked for in the handshake [Hz]',
           read_only=True, low=16.0, high=10000.0)
         d('joint_name', 'joint', 'joint name in joint_states', read_only=True)
-        d('joint_names', Parameter.Type.STRING_ARRAY, f'N joints (1..{MAX_AXES}), their names '
-          'in joint_states; unset: one joint named joint_name. The device must report as '
-          'many axes', read_only=True)
+        d('joint_names', ['joint'], f'2..{MAX_AXES} names: as many joints, so named in '
+          'joint_states (the device must report as many axes); one name: one joint, named '
+          'joint_name', read_only=True)
         d('duration', 0.0, 'stop after this long from the first sample [s]; 0 runs until '
           'stopped', read_only=True, low=0.0, high=1e7)
         d('pulses_per_rev', dc.pulses_per_rev, 'encoder lines per motor revolution',
@@ -144,29 +144,35 @@ class DeviceDriver(GraphNode):
           'sample k acts over exactly [k+D, k+D+1], an interval no command reached in time '
           "gets zero [samples]; 0: the device holds the newest command. Set the passivation's "
           'command_delay to the same D', read_only=True, low=0, high=TIMED_WINDOW)
-        for name in _CONVERSION:
-            d(f'{name}_per_joint', Parameter.Type.INTEGER_ARRAY if name in _INTEGER
-              else Parameter.Type.DOUBLE_ARRAY, f'N joints: {name} of each joint, in the order '
-              f'of joint_names; unset: {name} for every joint', read_only=name not in _MUTABLE)
+        v = self._params.values
+        n = len(self._names(v))
+        if n > 1:
+            # Declared with N joints only, so a 1-DOF driver has exactly its old parameters.
+            for name in _CONVERSION:
+                d(f'{name}_per_joint', [v[name]] * n, f'{name} of each joint, in the order of '
+                  f'joint_names (default: {name} for every joint)', read_only=True)
 
     @staticmethod
     def _names(v: dict[str, Any]) -> list[str]:
-        names = v['joint_names']
-        return [v['joint_name']] if names is None else [str(n) for n in names]
+        names = [str(n) for n in v['joint_names']]
+        return names if len(names) > 1 else [v['joint_name']]
 
     @classmethod
     def _conversions(cls, v: dict[str, Any]) -> list[JointConversion]:
-        """One conversion per joint: each parameter's ``*_per_joint`` value, else its own."""
+        """One conversion per joint: the scalar parameters for one joint, else each
+        ``*_per_joint`` list."""
         n = len(cls._names(v))
+        if n == 1:
+            return [JointConversion(*(v[name] for name in _CONVERSION))]
         out = []
         for j in range(n):
             values = []
             for name in _CONVERSION:
-                each = v[f'{name}_per_joint']
-                if each is not None and len(each) != n:
+                each = v.get(f'{name}_per_joint', [v[name]] * n)
+                if len(each) != n:
                     raise ParameterError(f'{name}_per_joint needs one value per joint ({n}), '
                                          f'got {len(each)}')
-                values.append(v[name] if each is None else each[j])
+                values.append(each[j])
             out.append(JointConversion(*values))
         return out
 
@@ -185,12 +191,16 @@ class DeviceDriver(GraphNode):
             raise ParameterError(f'decoding must be 1, 2 or 4, got {value!r}')
         elif name == 'direction' and value not in (1, -1):
             raise ParameterError(f'direction must be +1 or -1, got {value!r}')
-        elif name == 'joint_names' and value is not None:
+        elif name == 'joint_names':
             names = [str(n) for n in value]
             if not 1 <= len(names) <= MAX_AXES or len(set(names)) != len(names) \
                     or not all(names):
                 raise ParameterError(f'joint_names must be 1..{MAX_AXES} distinct non-empty '
                                      f'names, got {names}')
+        elif name == 'max_effort' and len(self._names(pending)) > 1 and \
+                getattr(self, 'core', None) is not None:
+            raise ParameterError('with N joints the limits are max_effort_per_joint, set at '
+                                 'start')
         elif name in ('command_delay', 'backend') and pending['command_delay']:
             if not backend_class(pending['backend']).timed_commands:
                 raise ParameterError(f'command_delay={pending["command_delay"]} needs a '
@@ -207,11 +217,8 @@ class DeviceDriver(GraphNode):
         core = getattr(self, 'core', None)
         if core is None:
             return
-        if 'max_effort' in changes or 'max_effort_per_joint' in changes:
-            pending = {**self._params.values, **changes}
-            limits = [c.max_effort for c in self._conversions(pending)]
-            core.set_conversions([replace(c, max_effort=m)
-                                  for c, m in zip(core.conversions, limits)])
+        if 'max_effort' in changes:
+            core.conversion = replace(core.conversion, max_effort=changes['max_effort'])
         if 'command_timeout' in changes:
             core.safety.command_timeout_ns = int(round(changes['command_timeout'] * 1e9))
 
