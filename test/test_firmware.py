@@ -14,10 +14,10 @@ import shutil
 import subprocess
 
 from edcc_ros.core.device.conversion import conversion_for
-from edcc_ros.core.device.protocol import (decode_sample, DEVICE_RECEIVES, encode_command,
-                                           encode_hello, FrameDecoder, Hello, HELLO_ACK,
-                                           HOST_RECEIVES, SAMPLE, STATUS_ENABLED, STATUS_LATE,
-                                           STATUS_MISSED, STATUS_WATCHDOG)
+from edcc_ros.core.device.protocol import (decode_sample, encode_command, encode_hello,
+                                           FrameDecoder, Hello, HELLO_ACK, HOST_RECEIVES,
+                                           SAMPLE, STATUS_ENABLED, STATUS_LATE, STATUS_MISSED,
+                                           STATUS_WATCHDOG)
 from edcc_ros.core.plants import LinearPlant
 from edcc_ros.drivers.emulator import DeviceEmulator
 import pytest
@@ -38,11 +38,21 @@ class Captured(DeviceEmulator):
         self.out += data
 
 
-def host_script(seed):
-    """(time [us], bytes) events: a HELLO at 0, then the tick of sample t at (t+1) ms, with
-    up to three commands between ticks (or none for 80 ms now and then)."""
+def command_v2(rng, seq, t):
+    """A random COMMAND: held, disabling, or timed for a sample from passed to far ahead."""
+    r, value = rng.random(), rng.randint(-32767, 32767)
+    if r < 0.05:
+        return encode_command(seq, True, value)                         # held
+    if r < 0.07:
+        return encode_command(seq, False, 0)                            # disable
+    return encode_command(seq, True, value, (t + rng.randint(-3, 9)) & 0xFFFF)
+
+
+def host_script(seed, hello=encode_hello(Hello(2, 1000, 50)), command=command_v2):
+    """(time [us], bytes) events: ``hello`` at 0, then the tick of sample t at (t+1) ms, with
+    up to three ``command(rng, seq, t)`` between ticks (or none for 80 ms now and then)."""
     rng = random.Random(seed)
-    events = [(0, encode_hello(Hello(2, 1000, 50)))]
+    events = [(0, hello)]
     seq = silent = 0
     for t in range(TICKS):
         tick_us = 1000 * (t + 1)
@@ -53,14 +63,7 @@ def host_script(seed):
         else:
             for i in range(rng.choice((0, 1, 1, 1, 2, 3))):
                 seq += 1
-                r, value = rng.random(), rng.randint(-32767, 32767)
-                if r < 0.05:
-                    frame = encode_command(seq, True, value)            # held
-                elif r < 0.07:
-                    frame = encode_command(seq, False, 0)               # disable
-                else:                                                   # timed: late to far
-                    frame = encode_command(seq, True, value, (t + rng.randint(-3, 9)) & 0xFFFF)
-                events.append((tick_us - 500 + 100 * i, frame))
+                events.append((tick_us - 500 + 100 * i, command(rng, seq, t)))
         events.append((tick_us, b''))
     return events
 
@@ -79,8 +82,12 @@ def frames(data):
 
 
 def run_emulator(events):
-    emu = Captured()
-    dec = FrameDecoder(DEVICE_RECEIVES)
+    return frames(emulator_output(events, Captured()))
+
+
+def emulator_output(events, emu):
+    """The bytes ``emu`` (a :class:`Captured`) sends for ``events``."""
+    dec = FrameDecoder(emu._decoder._accepted)
     for us, data in events:
         if data:
             dec.feed(data)
@@ -88,7 +95,7 @@ def run_emulator(events):
                 emu._handle(f[0], f[1], us * 1e-6)
         else:
             emu._tick(us * 1e-6)
-    return frames(emu.out)
+    return emu.out
 
 
 def run_sketch(events, tmp_path):

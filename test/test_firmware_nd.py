@@ -6,22 +6,19 @@ device must reject, and silences that trip the watchdog, over more than 2^16 sam
 SAMPLE_N of the two must agree in what each axis applied and in its status flags.
 """
 
-import random
-
 from edcc_ros.core.device.conversion import conversion_for
-from edcc_ros.core.device.protocol import (CommandNFrame, device_receives_n, encode_command,
+from edcc_ros.core.device.protocol import (CommandNFrame, encode_command,
                                            encode_hello, encode_limits, FrameDecoder, Hello,
                                            HELLO_ACK_N, host_receives_n, SAMPLE_N, SampleN,
                                            STATUS_ENABLED, STATUS_LATE, STATUS_LIMITED,
                                            STATUS_MISSED, STATUS_RX_ERROR, STATUS_WATCHDOG)
 from edcc_ros.core.plants import LinearPlant
 from edcc_ros.drivers.emulator import DeviceEmulator
-from test_firmware import sketch_output
+from test_firmware import emulator_output, host_script, sketch_output, TICKS
 
 AXES = 3
 FLAGS = (STATUS_ENABLED | STATUS_WATCHDOG | STATUS_MISSED | STATUS_LATE | STATUS_LIMITED
          | STATUS_RX_ERROR)
-TICKS = 70_000
 
 
 class Captured(DeviceEmulator):
@@ -36,37 +33,24 @@ class Captured(DeviceEmulator):
         self.out += data
 
 
-def host_script(seed):
-    """(time [us], bytes) events, as test_firmware.host_script, in version 3."""
-    rng = random.Random(seed)
-    frame = CommandNFrame(AXES)
-    events = [(0, encode_hello(Hello(3, 1000, 50)))]
-    seq = silent = 0
-    for t in range(TICKS):
-        tick_us = 1000 * (t + 1)
-        if silent:
-            silent -= 1
-        elif rng.random() < 0.002:
-            silent = 80
-        else:
-            for i in range(rng.choice((0, 1, 1, 1, 2, 3))):
-                seq += 1
-                r = rng.random()
-                values = [rng.randint(-32767, 32767) for _ in range(AXES)]
-                if r < 0.01:
-                    data = encode_limits([rng.randint(0, 32767) for _ in range(AXES)])
-                elif r < 0.015:
-                    data = encode_command(seq, True, values[0])          # 1-axis: rejected
-                elif r < 0.06:
-                    data = bytes(frame.pack(seq, True, values))          # held
-                elif r < 0.08:
-                    data = bytes(frame.pack(seq, False, [0] * AXES))     # disable
-                else:                                                    # timed
-                    data = bytes(frame.pack(seq, True, values,
-                                            (t + rng.randint(-3, 9)) & 0xFFFF))
-                events.append((tick_us - 500 + 100 * i, data))
-        events.append((tick_us, b''))
-    return events
+def command_v3(rng, seq, t):
+    """A random frame of a host of version 3: mostly COMMAND_N (timed, held, disabling), now
+    and then LIMITS, and a 1-axis COMMAND the device must reject."""
+    frame = _FRAME
+    r = rng.random()
+    values = [rng.randint(-32767, 32767) for _ in range(AXES)]
+    if r < 0.01:
+        return encode_limits([rng.randint(0, 32767) for _ in range(AXES)])
+    if r < 0.015:
+        return encode_command(seq, True, values[0])                     # 1-axis: rejected
+    if r < 0.06:
+        return bytes(frame.pack(seq, True, values))                     # held
+    if r < 0.08:
+        return bytes(frame.pack(seq, False, [0] * AXES))                # disable
+    return bytes(frame.pack(seq, True, values, (t + rng.randint(-3, 9)) & 0xFFFF))
+
+
+_FRAME = CommandNFrame(AXES)
 
 
 def frames(data):
@@ -83,22 +67,9 @@ def frames(data):
     return out
 
 
-def run_emulator(events):
-    emu = Captured()
-    dec = FrameDecoder(device_receives_n(AXES))
-    for us, data in events:
-        if data:
-            dec.feed(data)
-            while (f := dec.next_frame()) is not None:
-                emu._handle(f[0], f[1], us * 1e-6)
-        else:
-            emu._tick(us * 1e-6)
-    return frames(emu.out)
-
-
 def test_the_3_axis_sketch_applies_and_flags_every_interval_as_the_emulator(tmp_path):
-    events = host_script(seed=5)
-    emulator = run_emulator(events)
+    events = host_script(5, encode_hello(Hello(3, 1000, 50)), command_v3)
+    emulator = frames(emulator_output(events, Captured()))
     sketch = frames(sketch_output(events, tmp_path, (f'NUM_AXES={AXES}',)))
     assert emulator[0][0] == HELLO_ACK_N and len(emulator) == TICKS + 1
     status = [s[2] for s in emulator[1:]]
