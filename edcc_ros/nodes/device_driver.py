@@ -1,4 +1,4 @@
-"""``device_driver``: a real 1-DOF device behind the topics of ``sim_device``.
+"""``device_driver``: a real device (1 or N joints) behind the topics of ``sim_device``.
 
 Publishes ``joint_states`` (encoder position, velocity estimate, effort the device applied over
 the last interval) and applies ``effort_command``, real-time QoS (docs/interfaces.md), so the
@@ -13,6 +13,16 @@ shutdown, on any exception in the loop and on a link error; after a reconnect it
 disabled until enabled. ``~/set_zero`` (Trigger) homes the encoder while disabled.
 ``~/diagnostics`` (DiagnosticArray, 1 Hz): link state, frame and CRC errors, late commands,
 watchdog trips, saturation count and more.
+
+**N joints.** With one name (the default), ``joint_names`` leaves one joint named
+``joint_name``: the 1-DOF driver, with the parameters it always had. With N >= 2 names (e.g.
+``['x', 'y', 'z']``, quoted: ROS parameter YAML reads a bare y as a boolean) the driver has N
+joints: ``joint_states`` carries N positions, velocities and efforts, ``effort_command`` must
+carry N efforts (names empty or ``joint_names``), and the device must report N axes in its
+handshake (protocol version 3, docs/serial-protocol.md), or the connection is refused with
+the reason. Each conversion parameter then has a ``*_per_joint`` list, one value per joint,
+by default the scalar parameter's value for every joint. Every safety rule acts on all
+joints at once.
 """
 
 from __future__ import annotations
@@ -27,17 +37,20 @@ from std_srvs.srv import SetBool, Trigger
 
 from edcc_ros.runtime import transport
 from edcc_ros.core.device.conversion import DECODINGS, JointConversion
-from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore
-from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.core.device.driver import CONNECTED, DriverConfig, DriverCore, Reading
+from edcc_ros.core.device.protocol import MAX_AXES, TIMED_WINDOW
 from edcc_ros.drivers import backend_class, make_backend, parse_options
 from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
                                    fed_in_process, GraphNode, joint_message, REALTIME_QOS, run,
-                                   SampleIntake, set_stamp, stamp_ns, user_values)
+                                   SampleIntake, set_stamp, stamp_ns, Throttle, user_values)
 
 #: Parameters that may change while running (all others are read-only).
 _MUTABLE = ('max_effort', 'command_timeout')
+#: The conversion parameters, in JointConversion's order, each with a ``*_per_joint`` list.
+_CONVERSION = ('pulses_per_rev', 'decoding', 'transmission_ratio', 'direction',
+               'zero_offset_counts', 'torque_constant', 'amplifier_scale', 'max_effort')
 
 
 class DeviceDriver(GraphNode):
@@ -48,11 +61,14 @@ class DeviceDriver(GraphNode):
         self._declare()
         v = self._params.start()
         self.joint_name: str = v['joint_name']
+        self.joint_names = self._names(v)
         with user_values():
             backend = make_backend(v['backend'], v['port'], v['baudrate'], v['backend_options'])
-            self.core = DriverCore(backend, self._conversion(v), self._config(v))
+            self.core = DriverCore(backend, self._conversions(v), self._config(v))
         self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
                                          self.joint_name, unnamed_ok=True)
+        self._malformed_nd = 0
+        self._malformed_log = Throttle(1.0)
         self._duration_ns = int(round(v['duration'] * 1e9))
         self._first_ns = -1
         self._pub = self.create_publisher(JointState, 'joint_states', REALTIME_QOS)
@@ -65,7 +81,7 @@ class DeviceDriver(GraphNode):
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/set_zero', self._on_set_zero)
         self.create_timer(1.0, self.publish_diagnostics)
-        self._msg = joint_message([self.joint_name], 'position', 'velocity', 'effort')
+        self._msg = joint_message(self.joint_names, 'position', 'velocity', 'effort')
         self._state = self._fault = ''
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name='device_driver_rt',
@@ -87,6 +103,9 @@ class DeviceDriver(GraphNode):
         d('rate_hz', 1000.0, 'device sample rate asked for in the handshake [Hz]',
           read_only=True, low=16.0, high=10000.0)
         d('joint_name', 'joint', 'joint name in joint_states', read_only=True)
+        d('joint_names', ['joint'], f'2..{MAX_AXES} names: as many joints, so named in '
+          'joint_states (the device must report as many axes); one name: one joint, named '
+          'joint_name', read_only=True)
         d('duration', 0.0, 'stop after this long from the first sample [s]; 0 runs until '
           'stopped', read_only=True, low=0.0, high=1e7)
         d('pulses_per_rev', dc.pulses_per_rev, 'encoder lines per motor revolution',
@@ -125,12 +144,37 @@ class DeviceDriver(GraphNode):
           'sample k acts over exactly [k+D, k+D+1], an interval no command reached in time '
           "gets zero [samples]; 0: the device holds the newest command. Set the passivation's "
           'command_delay to the same D', read_only=True, low=0, high=TIMED_WINDOW)
+        v = self._params.values
+        n = len(self._names(v))
+        if n > 1:
+            # Declared with N joints only, so a 1-DOF driver has exactly its old parameters.
+            for name in _CONVERSION:
+                d(f'{name}_per_joint', [v[name]] * n, f'{name} of each joint, in the order of '
+                  f'joint_names (default: {name} for every joint)', read_only=True)
 
     @staticmethod
-    def _conversion(v: dict[str, Any]) -> JointConversion:
-        return JointConversion(v['pulses_per_rev'], v['decoding'], v['transmission_ratio'],
-                               v['direction'], v['zero_offset_counts'], v['torque_constant'],
-                               v['amplifier_scale'], v['max_effort'])
+    def _names(v: dict[str, Any]) -> list[str]:
+        names = [str(n) for n in v['joint_names']]
+        return names if len(names) > 1 else [v['joint_name']]
+
+    @classmethod
+    def _conversions(cls, v: dict[str, Any]) -> list[JointConversion]:
+        """One conversion per joint: the scalar parameters for one joint, else each
+        ``*_per_joint`` list."""
+        n = len(cls._names(v))
+        if n == 1:
+            return [JointConversion(*(v[name] for name in _CONVERSION))]
+        out = []
+        for j in range(n):
+            values = []
+            for name in _CONVERSION:
+                each = v.get(f'{name}_per_joint', [v[name]] * n)
+                if len(each) != n:
+                    raise ParameterError(f'{name}_per_joint needs one value per joint ({n}), '
+                                         f'got {len(each)}')
+                values.append(each[j])
+            out.append(JointConversion(*values))
+        return out
 
     @staticmethod
     def _config(v: dict[str, Any]) -> DriverConfig:
@@ -147,6 +191,16 @@ class DeviceDriver(GraphNode):
             raise ParameterError(f'decoding must be 1, 2 or 4, got {value!r}')
         elif name == 'direction' and value not in (1, -1):
             raise ParameterError(f'direction must be +1 or -1, got {value!r}')
+        elif name == 'joint_names':
+            names = [str(n) for n in value]
+            if not 1 <= len(names) <= MAX_AXES or len(set(names)) != len(names) \
+                    or not all(names):
+                raise ParameterError(f'joint_names must be 1..{MAX_AXES} distinct non-empty '
+                                     f'names, got {names}')
+        elif name == 'max_effort' and len(self._names(pending)) > 1 and \
+                getattr(self, 'core', None) is not None:
+            raise ParameterError('with N joints the limits are max_effort_per_joint, set at '
+                                 'start')
         elif name in ('command_delay', 'backend') and pending['command_delay']:
             if not backend_class(pending['backend']).timed_commands:
                 raise ParameterError(f'command_delay={pending["command_delay"]} needs a '
@@ -156,7 +210,7 @@ class DeviceDriver(GraphNode):
             if pending['command_timeout'] < 1.0 / pending['rate_hz']:
                 raise ParameterError('command_timeout must be at least one sample period')
         # Whatever the parameter, the whole set must still make a valid device.
-        self._conversion(pending)
+        self._conversions(pending)
         self._config(pending)
 
     def _apply(self, changes: dict[str, Any]) -> None:
@@ -193,7 +247,7 @@ class DeviceDriver(GraphNode):
                             # connect() itself is rate-limited; do not spin meanwhile.
                             self._stop.wait(0.01)
                         continue
-                    self._publish(r.stamp_ns, r.position, r.velocity, r.effort)
+                    self._publish(r)
                 except Exception as exc:  # noqa: BLE001 - zero torque first, then report
                     core.fail(exc)
                     self.get_logger().error(f'loop exception, torque zeroed, fault latched: '
@@ -216,12 +270,15 @@ class DeviceDriver(GraphNode):
             if self._fault:
                 log.error(f'fault latched, torque zero until ~/reset: {self._fault}')
 
-    def _publish(self, stamp: int, position: float, velocity: float, effort: float) -> None:
+    def _publish(self, r: Reading) -> None:
         msg = self._msg
+        stamp = r.stamp_ns
         set_stamp(msg.header.stamp, stamp)
-        msg.position[0] = position
-        msg.velocity[0] = velocity
-        msg.effort[0] = effort
+        position, velocity, effort = msg.position, msg.velocity, msg.effort
+        for j in range(self.core.joints):
+            position[j] = r.positions[j]
+            velocity[j] = r.velocities[j]
+            effort[j] = r.efforts[j]
         self._pub.publish(msg)
         if self._duration_ns:
             if self._first_ns < 0:
@@ -231,13 +288,29 @@ class DeviceDriver(GraphNode):
                 self._stop.set()
 
     def _on_command(self, msg: JointState) -> None:
-        if self._commands_in.accept(msg):
-            self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+        if self.core.joints == 1:
+            if self._commands_in.accept(msg):
+                self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
+        elif self._nd_command_ok(msg):
+            self.core.on_command(stamp_ns(msg.header.stamp), msg.effort)
+
+    def _nd_command_ok(self, msg: JointState) -> bool:
+        """N joints: N finite efforts, names empty or ``joint_names`` (counted, throttled
+        warning otherwise; the core drops a non-finite one itself too)."""
+        effort, names = msg.effort, msg.name
+        ok = len(effort) == len(self.joint_names) and (not names or names == self.joint_names)
+        if not ok:
+            self._malformed_nd += 1
+            if self._malformed_log.ready():
+                self.get_logger().warning(
+                    f'dropping malformed effort_command ({len(effort)} efforts, names '
+                    f'{list(names)}; expected {len(self.joint_names)}, {self.joint_names})')
+        return ok
 
     @property
     def bad_commands(self) -> int:
         """Malformed effort commands dropped."""
-        return self._commands_in.rejected
+        return self._commands_in.rejected + self._malformed_nd
 
     # -- services --------------------------------------------------------------------------
     def _respond(self, response: Any, result: tuple[bool, str], what: str) -> Any:
