@@ -24,6 +24,7 @@ from edcc_ros.drivers.emulator import (DeviceEmulator, device_energy_n, driver_p
                                        nd_scenario_emulator)
 from edcc_ros.drivers.serial_backend import SerialBackend, to_wire
 import pytest
+from serial_fakes import FakePort
 
 
 def test_the_version_2_frames_are_byte_for_byte_those_of_before():
@@ -81,16 +82,16 @@ def test_version_3_frames_round_trip_and_fit_the_payload_limit():
     assert old.next_frame() is None and old.frame_errors == 1
 
 
-class Linked:
+class Linked(FakePort):
     """A serial port wired to an emulator without a pty or its thread: the test ticks the
     device (``tick``) and both directions' bytes are kept."""
 
     def __init__(self, emulator):
+        super().__init__()
         self.emu = emulator
         self.dec = FrameDecoder(emulator._decoder._accepted)
         self.to_device = bytearray()
         self.to_host = bytearray()
-        self.rx = bytearray()
         self.now = 0.0
         emulator._write = self._from_device
         emulator._t0 = 0.0
@@ -99,28 +100,11 @@ class Linked:
         self.to_host += data
         self.rx += data
 
-    # serial-like
-    @property
-    def in_waiting(self):
-        return len(self.rx)
-
-    def reset_input_buffer(self):
-        self.rx.clear()
-
-    def write(self, data):
+    def _receive(self, data):
         self.to_device += data
-        self.dec.feed(bytes(data))
+        self.dec.feed(data)
         while (f := self.dec.next_frame()) is not None:
             self.emu._handle(f[0], f[1], self.now)
-        return len(data)
-
-    def read(self, n):
-        out = bytes(self.rx[:n])
-        del self.rx[:n]
-        return out
-
-    def close(self):
-        pass
 
     def tick(self):
         self.now += 1e-3

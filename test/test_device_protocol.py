@@ -13,6 +13,7 @@ from edcc_ros.core.device.protocol import (COMMAND, COMMAND_FULL_SCALE, crc16_cc
                                            samples_ahead, SequenceTracker, SYNC)
 from edcc_ros.drivers.serial_backend import SerialBackend, to_wire
 import pytest
+from serial_fakes import FakePort
 
 
 def test_crc16_ccitt_false_check_value():
@@ -152,43 +153,27 @@ def test_random_bytes_never_crash_and_real_frames_survive():
     assert dec.discarded_bytes == len(stream) - sum(len(f) for f in expected)
 
 
-class FakeSerial:
+class FakeSerial(FakePort):
     """A serial port whose device side answers HELLO and then replays a scripted stream."""
 
     def __init__(self, device_bytes):
+        super().__init__()
         self.device = FrameDecoder(DEVICE_RECEIVES)
-        self.rx = bytearray()         # host <- device
         self.pending = bytearray(device_bytes)
         self.commands = []
-        self.closed = False
 
-    @property
-    def in_waiting(self):
-        return len(self.rx)
-
-    def reset_input_buffer(self):
-        self.rx.clear()
-
-    def write(self, data):
+    def _receive(self, data):
         self.device.feed(data)
         while (f := self.device.next_frame()) is not None:
             if f[0] == HELLO:
                 self.rx += encode_hello(decode_hello(f[1]), ack=True)
             elif f[0] == COMMAND:
                 self.commands.append(decode_command(f[1]))
-        return len(data)
 
-    def read(self, n):
-        if not self.rx:
-            chunk = self.pending[:random.randrange(1, 80)]
-            del self.pending[:len(chunk)]
-            self.rx += chunk
-        out = bytes(self.rx[:n])
-        del self.rx[:n]
-        return out
-
-    def close(self):
-        self.closed = True
+    def _refill(self):
+        chunk = self.pending[:random.randrange(1, 80)]
+        del self.pending[:len(chunk)]
+        self.rx += chunk
 
 
 @pytest.mark.parametrize('command_delay', [0, 2])
