@@ -50,3 +50,32 @@ def test_a_message_is_allocated_with_its_fields_and_refilled_in_place():
 def test_zero_means_no_limit():
     assert unlimited_if_zero(0.0) == math.inf and unlimited_if_zero(2.5) == 2.5
     assert zero_if_unlimited(math.inf) == 0.0 and zero_if_unlimited(2.5) == 2.5
+
+
+def test_a_list_parameter_set_over_the_service_is_taken_as_a_list():
+    """ros2 param set sends an array, which rclpy hands over as array.array: a list parameter
+    must accept it (and validate it as a list), not refuse it for its Python type."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+
+    from edcc_ros.nodes.common import ParameterHelper
+
+    seen = []
+    rclpy.init()
+    try:
+        node = Node('list_parameter_probe')
+        helper = ParameterHelper(node, lambda name, value, pending: seen.append(value),
+                                 lambda changes: None)
+        helper.declare('gains', [1.0, 2.0], 'gains [N/m]')
+        helper.start()
+        msg = ParameterMsg(name='gains', value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[3.0, 4.0]))
+        result = node.set_parameters([Parameter.from_parameter_msg(msg)])[0]
+        assert result.successful, result.reason
+        assert helper.values['gains'] == [3.0, 4.0] and type(helper.values['gains']) is list
+        assert type(seen[-1]) is list
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

@@ -3,6 +3,7 @@ pre-allocated messages, diagnostics, and a clean main loop."""
 
 from __future__ import annotations
 
+from array import array
 from contextlib import contextmanager
 import gc
 import math
@@ -293,8 +294,12 @@ class ParameterHelper:
         for p in params:
             if p.name not in self.values:
                 continue
-            pending[p.name] = p.value
-            changes[p.name] = p.value
+            value = p.value
+            if isinstance(self.values[p.name], list) and isinstance(value, (tuple, array)):
+                # Over the parameter service an array arrives as array.array or a tuple.
+                value = list(value)
+            pending[p.name] = value
+            changes[p.name] = value
         try:
             for name, value in changes.items():
                 if type(value) is not type(self.values[name]):
