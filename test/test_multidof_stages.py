@@ -1,0 +1,102 @@
+"""The N-DOF loop cut at the graph's topics (core/multidof_graph.py) is the offline loop.
+
+Each node's piece, fed what the messages carry, must reproduce
+:func:`edcc_ros.core.multidof_scenarios.simulate_nd` bit for bit: any reordering of the
+arithmetic, a lost sample or a wrong sign shows as a difference here, before ROS is involved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from edcc_ros.core.multidof import NDOF_METHODS
+from edcc_ros.core.multidof_graph import (contact_width, joint_reference, make_kinematics,
+                                          make_nd_device, nd_method, nd_state_fields,
+                                          NdEnvironmentStage, NdPassivationStage)
+from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS, simulate_nd
+from edcc_ros.core.validation import ParameterError
+
+
+def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dict[str, np.ndarray]:
+    """The scenario through the three stages, as the lockstep graph runs it."""
+    sc = get_nd_scenario(name)
+    p = sc.device_params
+    arm = sc.device == 'planar_arm'
+    joints = 2 if arm else sc.task_dim
+    links = (p['l1'], p['l2']) if arm else ()
+    mass = p['inertia'] if arm else (p['mass'],) * joints
+    device = make_nd_device(sc.device, sc.dt, joints, sc.make_hand(), sc.start_joints(),
+                            mass, (p['damping'],) * joints if isinstance(p['damping'], float)
+                            else p['damping'], 0.0, p['max_effort'], links)
+    kin = make_kinematics(sc.device, joints, links)
+    env = sc.make_environment()
+    stage = NdEnvironmentStage(kin, env, joint_reference(kin, env, sc.start, sc.elbow))
+    pas = NdPassivationStage(sc.dt, joints, env.faces, method, 'dissipative', sc.guards,
+                             sc.joint_guards)
+    effort = [0.0] * joints
+    applied_prev = [0.0] * joints
+    energy, force = [], []
+    for k in range(sc.steps):
+        if switch is not None and k == switch[0]:
+            pas.set_method(switch[1])
+        device.read()
+        assert stage.evaluate(device.position, device.velocity)
+        env_effort = [-v for v in stage.fc]        # environment/effort carries -f_c
+        fc = [-v for v in env_effort]
+        f = pas.step(device.position, device.velocity, fc, applied_prev, stage.reference,
+                     stage.contact)
+        for j in range(joints):
+            effort[j] = -f[j]
+        applied = device.write(effort)
+        for j in range(joints):
+            applied_prev[j] = -applied[j]
+        energy.append(pas.energy)
+        force.append(list(f))
+    return {'energy': np.array(energy), 'force': np.array(force)}
+
+
+@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
+@pytest.mark.parametrize('method', NDOF_METHODS)
+def test_stages_equal_the_offline_loop_bit_for_bit(name: str, method: str) -> None:
+    ref = simulate_nd(get_nd_scenario(name), method)
+    got = staged(name, method)
+    # A diverged offline run stops early; the stages ran on: compare what both ran.
+    k = ref.steps
+    assert k > 0
+    assert np.array_equal(got['energy'][:k], ref.energy)
+    assert np.array_equal(got['force'][:k], ref.force)
+
+
+def test_a_switch_keeps_the_energy_and_acts_at_the_next_sample() -> None:
+    base = staged('wall_3d_slide', 'tdpa')
+    switched = staged('wall_3d_slide', 'tdpa', (1500, 'edcc'))
+    k = 1500
+    assert np.array_equal(base['energy'][:k], switched['energy'][:k])
+    assert np.array_equal(base['force'][:k], switched['force'][:k])
+    # After the switch the commands differ (edcc_normal does not brake the slide as TDPA).
+    assert not np.array_equal(base['force'][k:], switched['force'][k:])
+
+
+def test_layouts_and_names() -> None:
+    assert nd_method('edcc') == 'edcc_normal'
+    assert nd_method('edcc_axis') == 'edcc_axis'
+    with pytest.raises(ParameterError, match='method'):
+        nd_method('edcx')
+    assert contact_width(3, 2) == 10
+    names = nd_state_fields(['x', 'y'], 2)
+    assert names[:2] == ['energy', 'velocity_guard_count']
+    assert 'force/y' in names and 'face_energy/1' in names and len(names) == len(set(names))
+    with pytest.raises(ParameterError, match='planar_arm has 2 joints'):
+        make_kinematics('planar_arm', 3, (0.2, 0.2))
+    with pytest.raises(ParameterError, match='kinematics'):
+        make_kinematics('delta', 3)
+
+
+def test_stage_rejects_a_contact_block_of_the_wrong_size() -> None:
+    pas = NdPassivationStage(1e-3, 3, 1)
+    with pytest.raises(ParameterError, match='contact block'):
+        pas.step([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 4)
+    assert math.isfinite(pas.energy)
