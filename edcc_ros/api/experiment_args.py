@@ -18,7 +18,10 @@ from typing import Any, NoReturn, Sequence
 import yaml
 
 from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.core.cartesian import REGISTRY as CARTESIAN
 from edcc_ros.core.environments import REGISTRY
+from edcc_ros.core.multidof_graph import GRAPH_METHODS, KINEMATICS, nd_method
+from edcc_ros.core.multidof_scenarios import NDOF_SCENARIOS
 from edcc_ros.core.passivation import METHODS, PREDICTIONS, UNANSWERED, VARIANTS
 from edcc_ros.core.scenarios import PLANTS, SCENARIOS, SETPOINTS
 from edcc_ros.core.validation import ParameterError
@@ -30,12 +33,15 @@ DEVICES = ('sim', 'emulator', 'serial')
 HARDWARE_GROUP = ('virtual_environment,passivation,device_driver',)
 #: Parameters with a fixed set of values (the nodes declare the same ``choices``).
 CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
-    ('passivation', 'method'): METHODS,
+    ('passivation', 'method'): GRAPH_METHODS,
     ('passivation', 'variant'): VARIANTS,
     ('passivation', 'prediction'): PREDICTIONS,
     ('passivation', 'unanswered'): UNANSWERED,
-    ('virtual_environment', 'environment'): tuple(REGISTRY),
-    ('sim_device', 'scenario'): tuple(SCENARIOS),
+    ('virtual_environment', 'environment'): tuple(REGISTRY) + tuple(CARTESIAN),
+    ('sim_device', 'scenario'): tuple(SCENARIOS) + tuple(NDOF_SCENARIOS),
+    ('sim_device', 'kinematics'): ('',) + KINEMATICS,
+    ('virtual_environment', 'kinematics'): ('',) + KINEMATICS,
+    ('passivation', 'kinematics'): ('',) + KINEMATICS,
     ('sim_device', 'plant'): PLANTS,
     ('sim_device', 'hand_setpoint'): ('',) + tuple(SETPOINTS),
 }
@@ -113,8 +119,13 @@ def parser() -> argparse.ArgumentParser:
                  'SIGTERM: the nodes stop with zero torque, the bag is closed, and '
                  'metrics.json covers what was recorded, with "interrupted": true); 2 for a '
                  'bad argument (one line naming it, nothing started); 1 if the run failed.')
-    ap.add_argument('--scenario', default='wall_18k', choices=tuple(SCENARIOS))
-    ap.add_argument('--method', default=None, choices=METHODS, help='default: edcc')
+    ap.add_argument('--scenario', default='wall_18k',
+                    choices=tuple(SCENARIOS) + tuple(NDOF_SCENARIOS),
+                    help='a 1-DOF scenario, or an N-DOF one (wall_3d_slide, sphere_3d, '
+                    'corner_3d, planar_arm_wall: docs/multidof-graph.md)')
+    ap.add_argument('--method', default=None, choices=GRAPH_METHODS,
+                    help='default: edcc; with an N-DOF scenario edcc is edcc_normal '
+                    '(edcc_axis and edcc_normal are N-DOF only)')
     ap.add_argument('--variant', default=None, choices=VARIANTS, help='default: dissipative')
     ap.add_argument('--mode', default=None, choices=MODES,
                     help='lockstep: every sample answered before the next (default with '
@@ -210,7 +221,28 @@ def check(args: argparse.Namespace) -> argparse.Namespace:
             raise ArgumentError(f'--{option} {getattr(args, option)} conflicts with --param '
                                 f'passivation:{option}={given[-1]}')
         setattr(args, option, given[-1] if given else getattr(args, option) or default)
+    check_dof(args)
     return args
+
+
+def check_dof(args: argparse.Namespace) -> None:
+    """An N-DOF scenario runs the simulated device with held commands; ``edcc`` is then
+    :data:`~edcc_ros.core.multidof_graph.DEFAULT_ND_EDCC` (``args.method`` says which). The
+    N-DOF methods need an N-DOF scenario."""
+    args.ndof = args.scenario in NDOF_SCENARIOS
+    if not args.ndof:
+        if args.method not in METHODS:
+            raise ArgumentError(f'--method {args.method} is for the N-DOF scenarios '
+                                f'({", ".join(NDOF_SCENARIOS)}); {args.scenario} has one '
+                                f'joint: {", ".join(METHODS)}')
+        return
+    if args.device != 'sim':
+        raise ArgumentError(f'--scenario {args.scenario}: the N-DOF scenarios run the simulated '
+                            f'device (--device sim), not --device {args.device}')
+    if args.command_delay:
+        raise ArgumentError(f'--command-delay is 1-DOF only; {args.scenario} runs with the '
+                            'newest command by each deadline')
+    args.method = nd_method(args.method)
 
 
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:

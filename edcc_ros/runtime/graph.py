@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from edcc_ros.core.multidof_scenarios import NdScenario
 from edcc_ros.core.plants import encoder_resolution
 from edcc_ros.core.scenarios import Scenario
 
@@ -161,3 +162,60 @@ def write_params_file(path: Path, params: dict[str, dict[str, Any]]) -> Path:
     doc = {node: {'ros__parameters': values} for node, values in params.items()}
     path.write_text(yaml.safe_dump(doc, sort_keys=True))
     return path
+
+
+#: Joint names of the N-DOF devices in the graph (the ``joint_names`` parameter).
+ND_JOINT_NAMES = {'cartesian': ('x', 'y', 'z'), 'planar_arm': ('shoulder', 'elbow')}
+
+
+def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'dissipative',
+                           mode: str = 'lockstep',
+                           duration: float | None = None) -> dict[str, dict[str, Any]]:
+    """Node parameters that make the graph run the N-DOF ``scenario`` as
+    :func:`~edcc_ros.core.multidof_scenarios.simulate_nd` does (docs/multidof-graph.md)."""
+    p = dict(scenario.device_params)
+    kind = scenario.device
+    arm = kind == 'planar_arm'
+    joints = 2 if arm else scenario.task_dim
+    names = list(ND_JOINT_NAMES[kind][:joints])
+    links = [float(p.get('l1', 0.2)), float(p.get('l2', 0.2))] if arm else [0.2, 0.2]
+
+    def per_joint(value: Any) -> list[float]:
+        if isinstance(value, (int, float)):
+            return [float(value)] * joints
+        return [float(v) for v in value]
+
+    limit = float(p.get('max_effort', math.inf))  # type: ignore[arg-type]
+    common = {'mode': mode, 'kinematics': kind, 'joint_names': names}
+    device: dict[str, Any] = {
+        **common, 'scenario': scenario.name, 'rate_hz': 1.0 / scenario.dt,
+        'duration': scenario.duration if duration is None else duration,
+        'link_lengths': links,
+        'joint_mass': per_joint(p['inertia'] if arm else p['mass']),
+        'joint_damping': per_joint(p.get('damping', 0.0)),
+        'initial_positions': [float(q) for q in scenario.start_joints()],
+        'encoder_resolution': float(p.get('resolution', 0.0)),  # type: ignore[arg-type]
+        'max_effort': limit if math.isfinite(limit) else 0.0,
+        'hand_stiffness': scenario.hand_stiffness, 'hand_damping': scenario.hand_damping,
+        'divergence_limit': scenario.divergence_limit,
+    }
+    env_kind = scenario.environment
+    env: dict[str, Any] = {**common, 'environment': env_kind, 'link_lengths': links,
+                           'reference_point': [float(c) for c in scenario.start],
+                           'elbow': float(scenario.elbow)}
+    env.update({f'{env_kind}.{k}': float(v) for k, v in scenario.environment_params.items()})
+    g = scenario.guards
+    jg = scenario.joint_guards if scenario.joint_guards is not None else g
+
+    def cap(v: float) -> float:
+        return v if math.isfinite(v) else 0.0
+
+    pas: dict[str, Any] = {
+        **common, 'sample_period': scenario.dt, 'method': method, 'variant': variant,
+        'faces': scenario.make_environment().faces,
+        'velocity_threshold': g.velocity_threshold, 'max_force': cap(g.max_force),
+        'max_damping': cap(g.max_damping),
+        'joint_velocity_threshold': jg.velocity_threshold,
+        'joint_max_force': cap(jg.max_force), 'joint_max_damping': cap(jg.max_damping),
+    }
+    return {'sim_device': device, 'virtual_environment': env, 'passivation': pas}

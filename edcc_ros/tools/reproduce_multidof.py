@@ -23,16 +23,11 @@ from pathlib import Path
 import sys
 from typing import Any, Sequence
 
-import numpy as np
-
-from edcc_ros.analysis.multidof import nd_metrics, tangent_projector
+from edcc_ros.analysis.multidof import nd_metrics
+from edcc_ros.api.multidof import write_nd_figures
+from edcc_ros.api.plotting import format_value
 from edcc_ros.core.multidof import NDOF_METHODS
-from edcc_ros.core.multidof_scenarios import (get_nd_scenario, NDOF_SCENARIOS, NdTrajectory,
-                                              simulate_nd)
-from edcc_ros.api.plotting import COLORS, format_value
-
-METHOD_COLORS = {'none': COLORS['none'], 'tdpa': COLORS['tdpa'], 'edcc_axis': '#2ca02c',
-                 'edcc_normal': COLORS['edcc']}
+from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS, simulate_nd
 
 COLUMNS = (('min_energy_j', 'min E [J]'), ('energy_below_tolerance_samples', 'E<-1e-4'),
            ('peak_passivation_force_n', 'peak norm F_d [N]'),
@@ -40,102 +35,6 @@ COLUMNS = (('min_energy_j', 'min E [J]'), ('energy_below_tolerance_samples', 'E<
            ('slide_distance_m', 'slid [m]'), ('max_depth_m', 'max p [m]'),
            ('normal_oscillation_m', 'osc [m]'), ('contact_losses', 'losses'),
            ('symmetry_index', 'asym'), ('diverged', 'diverged'))
-
-
-def force_components(tr: NdTrajectory) -> tuple[np.ndarray, np.ndarray]:
-    """Per sample: F_d along the deepest face's normal, and the magnitude of the rest."""
-    face = np.argmax(tr.depth, axis=1)
-    normal = np.zeros(tr.steps)
-    tangential = np.zeros(tr.steps)
-    for k in range(tr.steps):
-        n = tr.normal[k, face[k]]
-        use = tr.depth[k] > 0.0
-        if not use.any():
-            use = np.arange(tr.depth.shape[1]) == face[k]
-        fd = tr.passivation[k]
-        normal[k] = float(fd @ n)
-        tangential[k] = float(np.linalg.norm(tangent_projector(tr.normal[k], use) @ fd))
-    return normal, tangential
-
-
-def _plt() -> Any:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def path_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
-    plt = _plt()
-    n = len(runs)
-    three_d = next(iter(runs.values())).x.shape[1] == 3
-    fig = plt.figure(figsize=(4.6 * n, 4.4))
-    peak = max((float(np.max(np.linalg.norm(tr.passivation, axis=1))) for tr in runs.values()
-                if tr.steps), default=0.0) or 1.0
-    for i, (method, tr) in enumerate(runs.items()):
-        mag = np.linalg.norm(tr.passivation, axis=1)
-        if three_d:
-            ax = fig.add_subplot(1, n, i + 1, projection='3d')
-            sc = ax.scatter(tr.x[:, 0], tr.x[:, 1], tr.x[:, 2], c=mag, s=2, cmap='viridis',
-                            vmin=0.0, vmax=peak)
-            ax.set(xlabel='x [m]', ylabel='y [m]', zlabel='z [m]')
-            # Equal scales, so that a circle on the sphere looks like one.
-            ax.set_box_aspect(tuple(np.ptp(tr.x, axis=0) + 1e-3))
-            ax.view_init(elev=30.0, azim=60.0)
-        else:
-            ax = fig.add_subplot(1, n, i + 1)
-            sc = ax.scatter(tr.x[:, 0], tr.x[:, 1], c=mag, s=2, cmap='viridis', vmin=0.0,
-                            vmax=peak)
-            ax.set(xlabel='x [m]', ylabel='y [m]')
-            ax.set_aspect('equal', adjustable='datalim')
-        ax.set_title(method)
-    fig.colorbar(sc, ax=fig.axes, shrink=0.7, label='|F_d| [N]')
-    fig.suptitle(f'{name}: tool path coloured by passivation force')
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def energy_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for method, tr in runs.items():
-        for ax in axes:
-            ax.plot(tr.time, tr.energy, color=METHOD_COLORS[method], label=method, lw=1.0)
-    axes[0].set_yscale('symlog', linthresh=1e-3)
-    axes[0].set(title='energy E (symlog)', xlabel='time [s]', ylabel='E [J]')
-    axes[1].set_ylim(-2e-3, 1e-2)
-    axes[1].axhline(-1e-4, color='k', ls=':', lw=0.8)
-    axes[1].set(title='near zero (dotted: -1e-4 J)', xlabel='time [s]', ylabel='E [J]')
-    return _save(plt, fig, axes, path, f'{name}: joint-space energy')
-
-
-def _save(plt: Any, fig: Any, axes: Any, path: Path, title: str) -> Path:
-    """Grid and legend on every axis, then title, write and close the figure."""
-    for ax in axes:
-        ax.grid(True, lw=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def passivation_figure(path: Path, name: str, runs: dict[str, NdTrajectory]) -> Path:
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for method, tr in runs.items():
-        if method == 'none':
-            continue
-        normal, tangential = force_components(tr)
-        axes[0].plot(tr.time, normal, color=METHOD_COLORS[method], label=method, lw=0.8)
-        axes[1].plot(tr.time, tangential, color=METHOD_COLORS[method], label=method, lw=0.8)
-    slide = next(iter(runs.values())).slide
-    for ax, title in zip(axes, ('along the normal, F_d . n [N]', 'tangential, |P_t F_d| [N]')):
-        ax.axvspan(*slide, color='0.9', zorder=0)
-        ax.set(title=f'passivation force {title}', xlabel='time [s] (grey: sliding)')
-    return _save(plt, fig, axes, path, f'{name}: passivation force')
 
 
 def table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
@@ -167,9 +66,7 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         runs = {m: simulate_nd(sc, m) for m in methods}
         metrics[name] = {m: nd_metrics(tr) for m, tr in runs.items()}
         if figures:
-            path_figure(out / f'{name}_path.png', name, runs)
-            energy_figure(out / f'{name}_energy.png', name, runs)
-            passivation_figure(out / f'{name}_passivation.png', name, runs)
+            write_nd_figures(out, name, runs)
     doc = {'scenarios': metrics}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     return doc
