@@ -16,6 +16,14 @@ From each bag, ``joint_states`` and ``passivation/state`` are aligned by stamp w
 Figures per scenario, every bag of it overlaid: ``<scenario>_overview.png`` (position-force,
 position-energy and stiffness profile of the first press and release) and
 ``<scenario>_timeline.png`` (position and passivation force over time).
+
+A bag of an N-joint graph (docs/interfaces.md, "N joints"; its ``passivation/state`` has the
+N-DOF names) is read by :func:`read_nd_bag` into an
+:class:`~edcc_ros.core.multidof_scenarios.NdTrajectory` (:func:`edcc_ros.api.multidof.nd_trajectory`):
+its metrics are :func:`edcc_ros.analysis.multidof.nd_metrics`, its figures
+``<scenario>_path.png``, ``<scenario>_energy.png`` and ``<scenario>_passivation.png``
+(:mod:`edcc_ros.api.multidof`). Joints, faces and kinematics come from the recorded
+parameters (``joint_names``, ``faces``, ``kinematics``, ``link_lengths``).
 """
 
 from __future__ import annotations
@@ -33,10 +41,16 @@ from rosbags.rosbag2 import Reader
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_typestore, Stores
 
+from edcc_ros.api.multidof import nd_trajectory, write_nd_figures
 from edcc_ros.api.plotting import Curve, overview_and_timeline
 from edcc_ros.analysis.metrics import first_contact_span
+from edcc_ros.analysis.multidof import nd_metrics
 from edcc_ros.analysis.records import build_record, METHOD_CODES, RunRecord, STATE_FIELDS
 from edcc_ros.analysis.records import VARIANT_CODES
+from edcc_ros.core.multidof import NDOF_METHODS
+from edcc_ros.core.multidof_graph import make_kinematics, nd_method
+from edcc_ros.core.multidof_scenarios import NDOF_SCENARIOS, NdTrajectory
+from edcc_ros.core.passivation import VARIANTS
 from edcc_ros.core.scenarios import SCENARIOS
 from edcc_ros.core.validation import ParameterError
 
@@ -64,6 +78,33 @@ class BagRun:
     def metrics(self) -> dict[str, Any]:
         """The metrics.json entry of this run: ``RunRecord.metrics(surface)``."""
         return self.record.metrics(self.surface, self.divergence_limit)
+
+    def describe(self) -> str:
+        r = self.record
+        return (f'{self.path}: {self.scenario} / {self.label}, {r.steps} samples, surface '
+                f'{self.surface:g} {self.unit}, unmatched joint_states '
+                f'{r.unmatched_joint_states}, states {r.unmatched_states}')
+
+
+@dataclass
+class NdBagRun:
+    """One recorded N-DOF run (:func:`read_nd_bag`)."""
+
+    path: Path
+    trajectory: NdTrajectory
+    scenario: str
+    method: str
+    label: str
+    joints: tuple[str, ...]
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, Any]:
+        """The metrics.json entry of this run: :func:`edcc_ros.analysis.multidof.nd_metrics`."""
+        return nd_metrics(self.trajectory)
+
+    def describe(self) -> str:
+        return (f'{self.path}: {self.scenario} / {self.label}, {self.trajectory.steps} samples '
+                f'of joints {", ".join(self.joints)}')
 
 
 def bag_paths(path: Path) -> list[Path]:
@@ -162,6 +203,99 @@ def read_bag(path: Path, *, namespace: str | None = None) -> BagRun:
     with ExitStack() as stack:
         readers = [stack.enter_context(Reader(p)) for p in bag_paths(path)]
         return _read(path, readers, namespace)
+
+
+def read_any_bag(path: Path, *, namespace: str | None = None) -> BagRun | NdBagRun:
+    """:func:`read_nd_bag` for a bag of an N-joint graph, else :func:`read_bag`."""
+    with ExitStack() as stack:
+        readers = [stack.enter_context(Reader(p)) for p in bag_paths(path)]
+        ns = _namespace(readers, namespace, path)
+        if _is_nd(readers, ns + 'passivation/state'):
+            return _read_nd(path, readers, ns)
+        return _read(path, readers, namespace)
+
+
+def _is_nd(readers: Sequence[Reader], st_topic: str) -> bool:
+    for _, _, msg in _messages(readers, {st_topic}):
+        return 'damping_guard_count' in list(msg.name)
+    return False
+
+
+def read_nd_bag(path: Path, *, namespace: str | None = None) -> NdBagRun:
+    """Read one bag of an N-joint graph into an :class:`NdBagRun`.
+
+    :raises ParameterError: ``path`` is not a complete N-DOF bag (the message says why).
+    """
+    with ExitStack() as stack:
+        readers = [stack.enter_context(Reader(p)) for p in bag_paths(path)]
+        return _read_nd(path, readers, _namespace(readers, namespace, path))
+
+
+def _read_nd(path: Path, readers: Sequence[Reader], ns: str) -> NdBagRun:
+    js_topic, st_topic, env_topic = (ns + 'joint_states', ns + 'passivation/state',
+                                     ns + 'environment/effort')
+    timing_topic = ns + 'sim_device/timing'
+    joint_states: list[tuple[int, Any, Any, Any]] = []
+    env: list[tuple[int, Any, Any, Any]] = []
+    states: list[tuple[int, Any]] = []
+    names: list[str] = []
+    params: dict[str, dict[str, Any]] = {}
+    history: list[tuple[str, str, Any]] = []
+    timing: dict[str, str] = {}
+    counts = {js_topic: 0, st_topic: 0, env_topic: 0, PARAMETER_EVENTS: 0}
+    for topic, _, msg in _messages(readers, set(counts) | {timing_topic}):
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic == js_topic:
+            joint_states.append((_stamp(msg), msg.position.tolist(), msg.velocity.tolist(),
+                                 msg.effort.tolist()))
+        elif topic == env_topic:
+            env.append((_stamp(msg), msg.position.tolist(), msg.effort.tolist(),
+                        msg.velocity.tolist()))
+        elif topic == st_topic:
+            names = names or list(msg.name)
+            states.append((_stamp(msg), msg.position.tolist()))
+        elif topic == timing_topic:
+            for st in msg.status:
+                timing = {kv.key: kv.value for kv in st.values}
+        else:
+            values = params.setdefault(msg.node, {})
+            for p in list(msg.new_parameters) + list(msg.changed_parameters):
+                value = parameter_value(p.value)
+                values[p.name] = value
+                history.append((msg.node, p.name, value))
+    node, joints = _lookup(params, 'joint_names', 'passivation', ns)
+    _, faces = _lookup(params, 'faces', 'passivation', ns)
+    _, kind = _lookup(params, 'kinematics', 'virtual_environment', ns)
+    _, links = _lookup(params, 'link_lengths', 'virtual_environment', ns)
+    _, dt = _lookup(params, 'sample_period', 'passivation', ns)
+    _, variant = _lookup(params, 'variant', 'passivation', ns)
+    if not (joints and isinstance(faces, int) and kind and isinstance(dt, float)):
+        raise ParameterError(f'{path}: the recorded parameters lack joint_names, faces, '
+                             'kinematics or sample_period of the N-DOF graph')
+    _, scen = _lookup(params, 'scenario', 'sim_device', ns)
+    scenario = str(scen) if scen else path.name
+    known = NDOF_SCENARIOS.get(scenario)
+    slide = known.slide if known else (0.0, 0.0)
+    methods = [nd_method(str(v)) for n, k, v in history if n == node and k == 'method']
+    if not methods and states:
+        code = int(states[-1][1][names.index('method')])
+        methods = [NDOF_METHODS[code]] if 0 <= code < len(NDOF_METHODS) else []
+    seq: list[str] = []
+    for m in methods:
+        if not seq or seq[-1] != m:
+            seq.append(m)
+    key = '_to_'.join(seq) if seq else 'unknown'
+    variant = str(variant or VARIANTS[0])
+    label = '→'.join(seq) if seq else key
+    if variant != 'dissipative':
+        key, label = f'{key}_{variant}', f'{label} ({variant})'
+    kin = make_kinematics(str(kind), len(joints), [float(v) for v in links or ()])
+    tr = nd_trajectory(joint_states, env, states, names, kin, [str(j) for j in joints],
+                       faces, scenario=scenario, method=key, variant=variant, dt=dt,
+                       slide=slide, diverged=timing.get('diverged') == '1')
+    if tr.steps == 0:
+        raise ParameterError(f'{path}: no sample has {js_topic}, {env_topic} and {st_topic}')
+    return NdBagRun(path, tr, scenario, key, label, tuple(str(j) for j in joints), counts)
 
 
 def _read(path: Path, readers: Sequence[Reader], namespace: str | None) -> BagRun:
@@ -284,9 +418,9 @@ def write_figures(out: Path, runs: Sequence[BagRun]) -> list[Path]:
 
 
 def analyze(*, bags: Sequence[Path], out: Path, namespace: str | None = None,
-            figures: bool = True) -> tuple[dict[str, Any], list[BagRun]]:
+            figures: bool = True) -> tuple[dict[str, Any], list[BagRun | NdBagRun]]:
     """Read ``bags``, write ``out/metrics.json`` (and figures); return the document and runs."""
-    runs = [read_bag(b, namespace=namespace) for b in bags]
+    runs = [read_any_bag(b, namespace=namespace) for b in bags]
     metrics: dict[str, dict[str, dict[str, Any]]] = {}
     for run in runs:
         by_method = metrics.setdefault(run.scenario, {})
@@ -298,5 +432,15 @@ def analyze(*, bags: Sequence[Path], out: Path, namespace: str | None = None,
     doc = {'scenarios': metrics}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     if figures:
-        write_figures(out, runs)
+        write_figures(out, [r for r in runs if isinstance(r, BagRun)])
+        by_scenario: dict[str, dict[str, NdTrajectory]] = {}
+        for r in runs:
+            if isinstance(r, NdBagRun):
+                group = by_scenario.setdefault(r.scenario, {})
+                label, n = r.label, 2
+                while label in group:
+                    label, n = f'{r.label} {n}', n + 1
+                group[label] = r.trajectory
+        for scen, group in by_scenario.items():
+            write_nd_figures(out, scen, group)
     return doc, runs

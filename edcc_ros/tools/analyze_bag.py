@@ -34,10 +34,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     for run in runs:
-        r = run.record
-        print(f'{run.path}: {run.scenario} / {run.label}, {r.steps} samples, surface '
-              f'{run.surface:g} {run.unit}, unmatched joint_states {r.unmatched_joint_states},'
-              f' states {r.unmatched_states}')
+        print(run.describe())
     print(table(doc['scenarios']))
     print(f'\nwrote {args.out}/metrics.json and figures in {time.monotonic() - t0:.1f} s')
     return 0
