@@ -82,7 +82,7 @@ def test_no_pure_module_imports_rclpy_even_lazily():
 
 # In a fresh interpreter: import the modules named in argv and report, per module, the first
 # import of rclpy it caused (through any chain of imports) with the module that asked for it.
-_PROBE = r'''
+_PROBE = r"""
 import importlib, json, sys, traceback
 
 class Probe:
@@ -105,7 +105,7 @@ for name in sys.argv[1:]:
     report[name] = list(probe.hits)
 report['rclpy loaded'] = 'rclpy' in sys.modules
 print(json.dumps(report))
-'''
+"""
 
 
 def rclpy_imports(modules: list[str]) -> dict[str, object]:

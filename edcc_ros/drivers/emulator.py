@@ -310,6 +310,7 @@ class DeviceEmulator:
         loop.step(move=not self.hold)
         self.tick += 1
 
+
 def device_energy(emulator: DeviceEmulator) -> tuple[list[float], list[float]]:
     """(positions, energy) per sample from the device's own record: the energy absorbed by
     the controller, ``E[k] = E[k-1] + f[k-1] (x[k] - x[k-1])`` (eq. 1) with the force the

@@ -33,9 +33,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from edcc_ros.analysis.stability import (CANDIDATES, EFFECTS, Effects, evaluate_point, KNOWLEDGE,
-                                     largest_stable_stiffness, METHOD_VARIANTS, Protocol,
-                                     run_case, TRACE_COLUMNS)
+from edcc_ros.analysis.stability import (CANDIDATES, EFFECTS, Effects, evaluate_point,
+                                         KNOWLEDGE, largest_stable_stiffness, METHOD_VARIANTS,
+                                         Protocol, run_case, TRACE_COLUMNS)
 from edcc_ros.api.plotting import format_value
 
 METHODS = tuple(METHOD_VARIANTS)
