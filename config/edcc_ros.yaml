@@ -7,6 +7,14 @@ sim_device:
     rate_hz: 1000.0             # [Hz]
     duration: 1.0               # [s]; 0 runs until stopped
     joint_name: joint
+    # N joints (docs/multidof-graph.md): '' keeps the 1-DOF plant; the N-DOF scenario's
+    # values are the defaults of the lists below.
+    kinematics: ''              # '' | cartesian | planar_arm
+    joint_names: ['x', 'y', 'z']
+    link_lengths: [0.2, 0.2]    # [m] planar_arm
+    joint_mass: [0.2, 0.2, 0.2]       # [kg] per axis, or [kg·m^2] per arm joint
+    joint_damping: [0.0, 0.0, 0.0]    # [N·s/m or N·m·s/rad]
+    initial_positions: [0.0, 0.0, 0.0]  # [m or rad], at rest
     plant: linear               # linear | pendulum
     initial_position: 0.0       # [m or rad], at rest
     mass: 0.1                   # [kg] device (+ hand) mass
@@ -35,6 +43,12 @@ virtual_environment:
   ros__parameters:
     mode: lockstep
     joint_name: joint
+    kinematics: ''              # '' | cartesian | planar_arm (N joints: the device's)
+    joint_names: ['x', 'y', 'z']
+    link_lengths: [0.2, 0.2]    # [m] planar_arm
+    reference_point: [0.0, 0.0, 0.0]  # [m] N joints: edcc_axis's q* is nearest to it
+    elbow: 1.0                  # planar_arm: elbow branch of q* (+1 | -1)
+    # N joints: plane | sphere | corner
     environment: spring_damper  # spring_damper | cubic | sinusoid
     surface: 0.1                # [m or rad]
     spring_damper.stiffness: 18000.0   # [N/m]
@@ -42,15 +56,45 @@ virtual_environment:
     cubic.coefficient: 80000.0         # [N/m^3]
     sinusoid.gain: 800.0               # [N/m]
     sinusoid.wavenumber: 200.0         # [1/m]
+    plane.stiffness: 18000.0           # [N/m]
+    plane.damping: 0.0                 # [N·s/m]
+    plane.normal_x: 1.0                # inward normal (normalised)
+    plane.normal_y: 0.0
+    plane.normal_z: 0.0
+    plane.offset: 0.1                  # [m] n . x = offset
+    sphere.stiffness: 18000.0          # [N/m]
+    sphere.damping: 0.0                # [N·s/m]
+    sphere.center_x: 0.0               # [m]
+    sphere.center_y: 0.0
+    sphere.center_z: 0.0
+    sphere.radius: 0.05                # [m]
+    corner.stiffness: 18000.0          # [N/m]
+    corner.damping: 0.0                # [N·s/m]
+    corner.normal1_x: 1.0              # first wall's inward normal
+    corner.normal1_y: 0.0
+    corner.normal1_z: 0.0
+    corner.offset1: 0.1                # [m]
+    corner.normal2_x: 0.0              # second wall's inward normal
+    corner.normal2_y: 0.0
+    corner.normal2_z: 1.0
+    corner.offset2: 0.1                # [m]
 passivation:
   ros__parameters:
     mode: lockstep
     joint_name: joint
+    kinematics: ''              # '' | cartesian | planar_arm (N joints: selects the messages)
+    joint_names: ['x', 'y', 'z']
+    faces: 1                    # N joints: the environment's contact faces (corner: 2)
     sample_period: 0.001        # [s]
-    method: edcc                # none | tdpa | edcc
+    method: edcc                # none | tdpa | edcc; N joints also edcc_axis | edcc_normal
+                                # (edcc is edcc_normal there)
     variant: dissipative        # dissipative | strict | passive
     velocity_threshold: 0.0001  # [m/s or rad/s]
     max_force: 0.0              # [N or N·m]; 0 no cap
+    max_damping: 0.0            # [N·s/m] N joints, edcc_normal; 0 no cap
+    joint_velocity_threshold: 0.0001  # [m/s or rad/s] N joints, tdpa and edcc_axis
+    joint_max_force: 0.0        # [N or N·m] N joints, tdpa and edcc_axis; 0 no cap
+    joint_max_damping: 0.0      # [N·s/m or N·m·s/rad] N joints, tdpa and edcc_axis; 0 no cap
     memory_resolution: 0.0      # [m or rad]
     memory_capacity: 1000000
     encoder_resolution: 0.0     # [m or rad] the device's encoder step; 0 exact positions

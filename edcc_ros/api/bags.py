@@ -97,6 +97,9 @@ class NdBagRun:
     label: str
     joints: tuple[str, ...]
     counts: dict[str, int] = field(default_factory=dict)
+    #: joint states without a full sample, and of those the ones before the first
+    unmatched_joint_states: int = 0
+    leading_joint_states: int = 0
 
     def metrics(self) -> dict[str, Any]:
         """The metrics.json entry of this run: :func:`edcc_ros.analysis.multidof.nd_metrics`."""
@@ -290,12 +293,14 @@ def _read_nd(path: Path, readers: Sequence[Reader], ns: str) -> NdBagRun:
     if variant != 'dissipative':
         key, label = f'{key}_{variant}', f'{label} ({variant})'
     kin = make_kinematics(str(kind), len(joints), [float(v) for v in links or ()])
-    tr = nd_trajectory(joint_states, env, states, names, kin, [str(j) for j in joints],
-                       faces, scenario=scenario, method=key, variant=variant, dt=dt,
-                       slide=slide, diverged=timing.get('diverged') == '1')
+    tr, unmatched, leading = nd_trajectory(
+        joint_states, env, states, names, kin, [str(j) for j in joints], faces,
+        scenario=scenario, method=key, variant=variant, dt=dt, slide=slide,
+        diverged=timing.get('diverged') == '1')
     if tr.steps == 0:
         raise ParameterError(f'{path}: no sample has {js_topic}, {env_topic} and {st_topic}')
-    return NdBagRun(path, tr, scenario, key, label, tuple(str(j) for j in joints), counts)
+    return NdBagRun(path, tr, scenario, key, label, tuple(str(j) for j in joints), counts,
+                    unmatched, leading)
 
 
 def _read(path: Path, readers: Sequence[Reader], namespace: str | None) -> BagRun:

@@ -20,6 +20,7 @@ runner sees the observers subscribed, so that sample 0 reaches everyone the firs
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import json
 import math
 import os
@@ -33,17 +34,21 @@ from typing import Any, Callable, Sequence
 
 from edcc_ros.api.experiment_args import check_groups, HARDWARE_GROUP
 from edcc_ros.analysis.records import build_record
+from edcc_ros.analysis.multidof import nd_metrics
+from edcc_ros.api.multidof import nd_trajectory, save_trajectory
+from edcc_ros.core.multidof_graph import make_kinematics
+from edcc_ros.core.multidof_scenarios import get_nd_scenario, NdTrajectory
 from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.runtime.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
-                                    scenario_parameters, use_hardware, use_timed_commands,
-                                    write_params_file)
+                                    nd_scenario_parameters, scenario_parameters, use_hardware,
+                                    use_timed_commands, write_params_file)
 
 
 class Collector:
     """An rclpy node (created lazily) that keeps every sample of the two streams."""
 
-    def __init__(self, mode: str) -> None:
+    def __init__(self, mode: str, ndof: bool = False) -> None:
         import rclpy
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
@@ -63,15 +68,30 @@ class Collector:
         self.event = threading.Event()
         qos = observer_qos(mode)
 
+        #: N joints: every field of each message (the runner's copies, not the loop's).
+        self.ndof = ndof
+        self.nd_joint_states: list[tuple[int, list[float], list[float], list[float]]] = []
+        self.nd_env: list[tuple[int, list[float], list[float], list[float]]] = []
+        self.state_names: list[str] = []
+
         def on_js(msg: Any) -> None:
-            self.joint_states.append((stamp_ns(msg.header.stamp), msg.position[0],
-                                      msg.velocity[0], msg.effort[0]))
+            ns = stamp_ns(msg.header.stamp)
+            self.joint_states.append((ns, msg.position[0], msg.velocity[0], msg.effort[0]))
+            if ndof:
+                self.nd_joint_states.append((ns, list(msg.position), list(msg.velocity),
+                                             list(msg.effort)))
 
         def on_state(msg: Any) -> None:
             ns = stamp_ns(msg.header.stamp)
+            if not self.state_names:
+                self.state_names = list(msg.name)
             self.states.append((ns, list(msg.position)))
             self.arrivals.append(time.monotonic_ns())
             self.last_ns = ns
+
+        def on_env(msg: Any) -> None:
+            self.nd_env.append((stamp_ns(msg.header.stamp), list(msg.position),
+                                list(msg.effort), list(msg.velocity)))
 
         def on_timing(msg: Any) -> None:
             for st in msg.status:
@@ -86,6 +106,8 @@ class Collector:
 
         self.node.create_subscription(JointState, 'joint_states', on_js, qos)
         self.node.create_subscription(JointState, 'passivation/state', on_state, qos)
+        if ndof:
+            self.node.create_subscription(JointState, 'environment/effort', on_env, qos)
         self.node.create_subscription(DiagnosticArray, 'sim_device/timing', on_timing,
                                       DIAGNOSTICS_QOS)
         self.node.create_subscription(DiagnosticArray, 'device_driver/diagnostics', on_driver,
@@ -283,10 +305,17 @@ def _wait_for_graph(executor: Any, node: Any, observers: int, deadline: float,
 
 def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The parameters of every node of the run ``args`` describes (pure: no rclpy)."""
-    scenario = get_scenario(args.scenario)
     params = default_parameters()
-    for node, values in scenario_parameters(scenario, args.method, args.variant, args.mode,
-                                            args.duration).items():
+    if getattr(args, 'ndof', False):
+        # N joints: the simulated device with held commands (experiment_args.check_dof).
+        for node, values in nd_scenario_parameters(get_nd_scenario(args.scenario), args.method,
+                                                   args.variant, args.mode,
+                                                   args.duration).items():
+            params.setdefault(node, {}).update(values)
+        return _observers(args, params)
+    scenario = get_scenario(args.scenario)
+    for node, values in scenario_parameters(scenario, args.method, args.variant,
+                                            args.mode, args.duration).items():
         params.setdefault(node, {}).update(values)
     if args.device != 'sim':
         port = str(args.out / 'device') if args.device == 'emulator' else args.port
@@ -295,6 +324,12 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
                      else args.command_delay)
     elif args.command_delay:
         use_timed_commands(params, 'sim_device', args.command_delay, scenario.max_effort)
+    return _observers(args, params)
+
+
+def _observers(args: argparse.Namespace,
+               params: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Wait for the observers, then the ``--param`` overrides (last: they are the user's)."""
     # Observers must be connected before the first sample: the collector (+ recorder).
     observers = 1 if args.no_bag else 2
     params['sim_device']['wait_for_subscribers'] = 2 + observers
@@ -347,7 +382,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
     # runner winds down itself (StopSignal).
     rclpy.init(args=['--ros-args', '--params-file', str(params_file)],
                signal_handler_options=SignalHandlerOptions.NO)
-    collector = Collector(args.mode)
+    collector = Collector(args.mode, getattr(args, 'ndof', False))
     executor = make_executor()
     executor.add_node(collector.node)
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -575,15 +610,21 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
     """
     from edcc_ros.nodes.common import executor_kind
     from edcc_ros.runtime.transport import enabled as inprocess_enabled
-    record, source = complete_record(out, args, collector)
-    scenario = get_scenario(args.scenario)
-    metrics = record.metrics(scenario.surface, scenario.divergence_limit)
-    lost = record_gaps(record, args, collector.timing)
+    nd: NdTrajectory | None = None
+    if getattr(args, 'ndof', False):
+        nd, unmatched, leading, source = complete_nd_record(out, args, collector)
+        metrics = nd_metrics(nd)
+        lost = record_gaps(_Counts(nd.steps, unmatched, leading), args, collector.timing)
+    else:
+        record, source = complete_record(out, args, collector)
+        scenario = get_scenario(args.scenario)
+        metrics = record.metrics(scenario.surface, scenario.divergence_limit)
+        unmatched, leading = record.unmatched_joint_states, record.leading_joint_states
+        lost = record_gaps(record, args, collector.timing)
     metrics['record_source'] = source
     metrics['lost_samples'] = lost
     # Samples the device produced in closed loop that the passivation did not answer in time.
-    metrics['unanswered_samples'] = int(record.unmatched_joint_states
-                                        - record.leading_joint_states)
+    metrics['unanswered_samples'] = int(unmatched - leading)
     # The observer integrates across a gap with the force of its last sample: say so.
     metrics['energy_across_gap'] = None if lost is None else lost > 0
     metrics['interrupted'] = bool(interrupted)
@@ -605,5 +646,43 @@ def write_metrics(out: Path, args: argparse.Namespace, collector: Any,
     metrics['fastdds_profile'] = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
     doc = {'scenarios': {args.scenario: {args.method: metrics}}}
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
-    record.save(out / 'record.npz')
+    if nd is not None:
+        save_trajectory(nd, out / 'record.npz')
+    else:
+        record.save(out / 'record.npz')
     return doc
+
+
+@dataclass
+class _Counts:
+    """What :func:`record_gaps` reads of a record."""
+
+    steps: int
+    unmatched_joint_states: int
+    leading_joint_states: int
+
+
+def complete_nd_record(out: Path, args: argparse.Namespace,
+                       collector: Any) -> tuple[NdTrajectory, int, int, str]:
+    """The N-DOF record (:func:`edcc_ros.api.multidof.nd_trajectory`), its unmatched and
+    leading joint states, and where it came from: the bag when one was recorded, else the
+    collector (see :func:`complete_record`)."""
+    bag = out / 'bag'
+    if not args.no_bag and (bag / 'metadata.yaml').is_file():
+        from edcc_ros.api.bags import read_nd_bag
+        try:
+            run = read_nd_bag(bag)
+            return (run.trajectory, run.unmatched_joint_states, run.leading_joint_states,
+                    'bag')
+        except ValueError as exc:
+            print(f'warning: {exc}; metrics from the collector', file=sys.stderr)
+    sc = get_nd_scenario(args.scenario)
+    params = nd_scenario_parameters(sc, args.method, args.variant, args.mode, args.duration)
+    env, pas = params['virtual_environment'], params['passivation']
+    names = list(pas['joint_names'])
+    kin = make_kinematics(env['kinematics'], len(names), env['link_lengths'])
+    tr, unmatched, leading = nd_trajectory(
+        collector.nd_joint_states, collector.nd_env, collector.states, collector.state_names,
+        kin, names, pas['faces'], scenario=sc.name, method=args.method, variant=args.variant,
+        dt=sc.dt, slide=sc.slide, diverged=collector.timing.get('diverged') == '1')
+    return tr, unmatched, leading, 'inprocess' if args.composed else 'collector'

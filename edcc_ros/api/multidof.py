@@ -41,9 +41,10 @@ def nd_trajectory(joint_states: Sequence[JointSample], env: Sequence[EnvSample],
                   states: Sequence[tuple[int, Sequence[float]]], state_names: Sequence[str],
                   kin: Kinematics, joints: Sequence[str], faces: int, *, scenario: str,
                   method: str, variant: str, dt: float, slide: tuple[float, float],
-                  diverged: bool = False) -> NdTrajectory:
+                  diverged: bool = False) -> tuple[NdTrajectory, int, int]:
     """Samples present in all three streams, in stamp order (a stamp seen twice keeps its
-    first message).
+    first message); with the joint states not in it, and of those the ones before its first
+    sample (a real-time device held still before the loop closed).
 
     :param joint_states: (stamp [ns], position, velocity, effort) per message.
     :param env: (stamp, position = q*, effort = -f_c, velocity = contact block) per message.
@@ -112,9 +113,11 @@ def nd_trajectory(joint_states: Sequence[JointSample], env: Sequence[EnvSample],
             out['face_energy'][k, i] = values[col[f'face_energy/{i}']]
     last = st[common[-1]] if steps else ()
     counters = {key: int(last[col[name]]) for key, name in _COUNTERS.items()} if steps else {}
-    return NdTrajectory(scenario=scenario, method=method, variant=variant, dt=dt, slide=slide,
-                        time=np.arange(steps) * dt, true_x=out['x'].copy(), energy=energy,
-                        normal=normal, diverged=diverged, counters=counters, **out)
+    tr = NdTrajectory(scenario=scenario, method=method, variant=variant, dt=dt, slide=slide,
+                      time=np.arange(steps) * dt, true_x=out['x'].copy(), energy=energy,
+                      normal=normal, diverged=diverged, counters=counters, **out)
+    leading = sum(1 for s in js if s < common[0]) if steps else len(js)
+    return tr, len(js) - steps, leading
 
 
 def save_trajectory(tr: NdTrajectory, path: Path) -> None:

@@ -14,7 +14,8 @@ that a lockstep run through the graph equals the offline loop
   gradient ``g_i = J^T n_i`` out, packed as :func:`pack_contact` lays them out;
 * :class:`NdPassivationStage` (``passivation``): joint state and that answer in; ``f[k]`` out,
   the method switchable per sample;
-* :func:`make_nd_device` (``sim_device``): the scenario's device with the node's parameters.
+* :func:`make_nd_device` and :class:`NdDeviceLoop` (``sim_device``): the scenario's device
+  with the node's parameters, on the node's sample clock.
 
 docs/interfaces.md gives the message layouts built from :func:`contact_width` and
 :func:`nd_state_fields`.
@@ -26,6 +27,7 @@ import math
 from typing import Sequence
 
 from edcc_ros.core.cartesian import CartesianEnvironment
+from edcc_ros.core.device.loop import LOCKSTEP, NEWEST
 from edcc_ros.core.kinematics import (CartesianKinematics, Kinematics, PlanarArm2, times,
                                       transpose_times)
 from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS, NdGuards
@@ -282,3 +284,96 @@ class NdPassivationStage:
             counts[name] += getattr(active, name) - before[c]
         self.steps += 1
         return active.force
+
+
+class NdDeviceLoop:
+    """A :class:`MultiDofDevice` on the sample clock of ``sim_device``, N joints per command.
+
+    The node drives it as it drives a 1-DOF :class:`~edcc_ros.core.device.loop.DeviceLoop`:
+    :meth:`tick` (sample ``index`` begins), :meth:`read`, :meth:`answer` (a command of N
+    efforts for a sample) and :meth:`step` (the interval is over: the plant moves under the
+    command applied over it). Timings ``lockstep`` and ``newest`` as there (held commands; no
+    timed ones). :meth:`step` is :meth:`MultiDofDevice.write`, the call the offline loop
+    makes, so a lockstep run is the offline run.
+    """
+
+    def __init__(self, device: MultiDofDevice, timing: str = LOCKSTEP) -> None:
+        self.device = device
+        self.timing = choice('timing', timing, (LOCKSTEP, NEWEST))
+        n = device.joints
+        self.joints = n
+        self.index = -1
+        self.received = self.steps = self.late = self.unanswered = 0
+        self.superseded = self.bad = 0
+        self._newest = [0.0] * n
+        self._zero = [0.0] * n
+        self._newest_sample = -1
+        self._has_newest = False
+        self._newest_used = True
+        kin = device.kinematics
+        self._q = [0.0] * n
+        self._x = [0.0] * kin.task_dim
+        self.start = kin.fk([loop.plant.position for loop in device.loops])
+
+    @property
+    def applied(self) -> list[float]:
+        """The efforts applied over the last interval that ended, saturated."""
+        return self.device.applied
+
+    @property
+    def saturation_count(self) -> int:
+        return self.device.saturation_count
+
+    def distance_from_start(self) -> float:
+        """|x - x_0| of the plant's true tool point [m] (the offline loop's divergence test)."""
+        q = self._q
+        for j, loop in enumerate(self.device.loops):
+            q[j] = loop.plant.position
+        x = self.device.kinematics.fk_into(q, self._x)
+        d2 = 0.0
+        for a, b in zip(x, self.start):
+            d2 += (a - b) * (a - b)
+        return math.sqrt(d2)
+
+    def tick(self) -> None:
+        self.index += 1
+
+    def read(self) -> tuple[list[float], list[float]]:
+        """Encoders and velocity estimates of sample ``index`` (the device's own lists)."""
+        self.device.read()
+        return self.device.position, self.device.velocity
+
+    def answer(self, efforts: Sequence[float], sample: int) -> bool:
+        """The command (N efforts) answering ``sample``; whether it will act."""
+        if sample > self.index:
+            self.received += 1
+            self.bad += 1
+            return False
+        self.received += 1
+        if self.timing == LOCKSTEP and (sample != self.index or (
+                self._newest_sample == sample and not self._newest_used)):
+            return False        # an answer to a resent sample: already applied or waiting
+        if not self._newest_used:
+            self.superseded += 1
+        newest = self._newest
+        for j in range(self.joints):
+            newest[j] = efforts[j]
+        self._newest_sample = sample
+        self._has_newest = True
+        self._newest_used = False
+        return True
+
+    def step(self) -> list[float]:
+        """The interval of sample ``index`` is over: apply the newest command (zero before
+        any), integrate; returns the applied efforts."""
+        if self._has_newest:
+            u = self._newest
+            self._newest_used = True
+            if self._newest_sample != self.index:
+                self.late += 1
+        else:
+            u = self._zero
+            self.unanswered += 1
+        applied = self.device.write(u)
+        self.steps += 1
+        return applied

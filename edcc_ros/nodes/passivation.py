@@ -10,16 +10,31 @@ any client of the parameter services). A switch takes effect at the next sample;
 observer and the EDCC memory are kept (they are a record of the interaction, not of the
 method), and on that first sample the passivation force moves by at most ``max_force``.
 ``~/reset`` (std_srvs/Trigger) clears observer and memory; do it out of contact.
+
+**N joints** (``kinematics`` set; docs/interfaces.md, "N joints"): the joints ``joint_names``
+and the environment's ``faces`` contact faces, with the N-DOF methods (``tdpa``,
+``edcc_axis``, ``edcc_normal``; ``edcc`` is ``edcc_normal``) of
+:class:`edcc_ros.core.multidof_graph.NdPassivationStage`. ``method`` and the guards switch at
+run time as above (every method's controller runs on every sample, so energy and memories are
+kept); ``variant`` is fixed at start. ``edcc_normal`` uses the task-space guards
+(``velocity_threshold``, ``max_force``, ``max_damping``), ``tdpa`` and ``edcc_axis`` the
+joint-space ones (``joint_*``). The N-DOF core observes and answers in one step: a sample
+not answered in time (real time) is observed when the next one arrives, with the
+environment's previous answer (its energy term is exact; only the memory key is stale).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from edcc_ros.analysis.records import STATE_FIELDS
+from edcc_ros.core.multidof import NDOF_METHODS, NdGuards
+from edcc_ros.core.multidof_graph import (contact_width, GRAPH_METHODS, KINEMATICS,
+                                          nd_state_fields, NdPassivationStage)
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
                                        VARIANTS)
 from edcc_ros.core.validation import non_negative, ParameterError
@@ -41,11 +56,27 @@ class PassivationNode(GraphNode):
         d('joint_name', 'joint', 'joint to control', read_only=True)
         d('sample_period', 0.001, 'control sample period dt [s]', read_only=True,
           low=1e-6, high=1.0)
-        d('method', 'edcc', 'passivation method', choices=METHODS)
+        d('kinematics', '', "the device's kinematics with N joints (cartesian | planar_arm; "
+          "only selects the N-joint messages here); '' for one joint", read_only=True,
+          choices=('',) + KINEMATICS)
+        d('joint_names', ['x', 'y', 'z'], 'N joints: the joints to control, in order',
+          read_only=True)
+        d('faces', 1, "N joints: contact faces of the environment (its 'faces')",
+          read_only=True, low=1, high=8)
+        d('method', 'edcc', 'passivation method (edcc_axis, edcc_normal: N joints; edcc is '
+          'edcc_normal there)', choices=GRAPH_METHODS)
         d('variant', 'dissipative', 'EDCC variant', choices=VARIANTS)
         d('velocity_threshold', 1e-4, 'no passivation below this speed [m/s or rad/s]',
           low=0.0, high=1e3)
         d('max_force', 0.0, 'cap on |f_d| [N or N·m]; 0 for no cap', low=0.0, high=1e9)
+        d('max_damping', 0.0, 'N joints, edcc_normal: cap on the damping coefficient along a '
+          'normal [N·s/m]; 0 for no cap', low=0.0, high=1e9)
+        d('joint_velocity_threshold', 1e-4, 'N joints, tdpa and edcc_axis: no passivation below '
+          'this joint speed [m/s or rad/s]', low=0.0, high=1e3)
+        d('joint_max_force', 0.0, 'N joints, tdpa and edcc_axis: cap on |f_d| [N or N·m]; 0 '
+          'for no cap', low=0.0, high=1e9)
+        d('joint_max_damping', 0.0, 'N joints, tdpa and edcc_axis: cap on the damping '
+          'coefficient [N·s/m or N·m·s/rad]; 0 for no cap', low=0.0, high=1e9)
         d('memory_resolution', 0.0, 'EDCC memory key resolution [m or rad]; set it to the '
           'encoder resolution', read_only=True, low=0.0, high=1.0)
         d('command_delay', 0, 'samples between a command and its effect at the device; the '
@@ -77,6 +108,11 @@ class PassivationNode(GraphNode):
           read_only=True, low=0, high=100)
         v = self._params.start()
         self._wait_for: int = v['wait_for_subscribers']
+        self.nd: NdPassivationStage | None = None
+        if v['kinematics']:
+            with user_values():
+                self._init_nd(v)
+            return
         with user_values():
             self.pas = Passivator(v['sample_period'], v['method'], v['variant'],
                                   self._make_guards(v), v['memory_resolution'],
@@ -112,16 +148,88 @@ class PassivationNode(GraphNode):
         #: joint states observed (every one the device published, unless the link lost some)
         self.observed = 0
 
+    def _init_nd(self, v: dict[str, Any]) -> None:
+        """The N-joint controller, messages and subscriptions (module docstring)."""
+        names = [str(n) for n in v['joint_names']]
+        n, faces = len(names), int(v['faces'])
+        self.joint_names = names
+        self.nd = NdPassivationStage(v['sample_period'], n, faces, v['method'], v['variant'],
+                                     *self._make_nd_guards(v), v['memory_resolution'],
+                                     v['memory_capacity'])
+        self._width = contact_width(n, faces)
+        # The last joint state observed and the last environment answer, copied (a reused
+        # message object may change under a reference): a sample left unanswered is
+        # observed with them when the next one arrives.
+        self._nd_q = [0.0] * n
+        self._nd_qd = [0.0] * n
+        self._nd_applied = [0.0] * n
+        self._nd_fc = [0.0] * n
+        self._nd_ref = [0.0] * n
+        self._nd_contact = [0.0] * self._width
+        self.dropped = {'malformed': 0, 'stale': 0, 'superseded': 0, 'unmatched': 0}
+        self._reject_log = Throttle(1.0)
+        self.switches = []
+        self._env = {}
+        self._observed = None
+        self._observed_ns = -1
+        self._last_ns = -1
+        #: samples observed without an answer (their environment came too late)
+        self.unanswered = 0
+        qos = sample_qos(v['mode'])
+        self._cmd_pub = self.create_publisher(JointState, 'effort_command', qos)
+        self._state_pub = self.create_publisher(JointState, '~/state', qos)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state_nd,
+                                 observer_qos(v['mode']))
+        self.create_subscription(JointState, 'environment/effort', self._on_env_nd, qos)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self._cmd = joint_message(names, 'effort')
+        self._state = joint_message(nd_state_fields(names, faces), 'position')
+        self._pending_switch = False
+        self.observed = 0
+
     # -- parameters --------------------------------------------------------------------
     @staticmethod
     def _make_guards(v: dict[str, Any]) -> Guards:
         return Guards(velocity_threshold=v['velocity_threshold'],
                       max_force=unlimited_if_zero(v['max_force']))
 
+    @staticmethod
+    def _make_nd_guards(v: dict[str, Any]) -> tuple[NdGuards, NdGuards]:
+        """(task-space guards of edcc_normal, joint-space guards of tdpa and edcc_axis)."""
+        return (NdGuards(v['velocity_threshold'], unlimited_if_zero(v['max_force']),
+                         unlimited_if_zero(v['max_damping'])),
+                NdGuards(v['joint_velocity_threshold'], unlimited_if_zero(v['joint_max_force']),
+                         unlimited_if_zero(v['joint_max_damping'])))
+
+    #: 1-DOF options the N-joint controller does not have, with their neutral value.
+    _ONE_DOF_ONLY = {'command_delay': 0, 'max_effort': 0.0, 'prediction': 'velocity',
+                     'unanswered': 'hold', 'encoder_resolution': 0.0,
+                     'velocity_cutoff_hz': 0.0}
+
+    def _validate_nd(self, name: str, value: Any, pending: dict[str, Any]) -> None:
+        if name in self._ONE_DOF_ONLY and value != self._ONE_DOF_ONLY[name]:
+            raise ParameterError(f'{name} is a 1-DOF option; with N joints it must be '
+                                 f'{self._ONE_DOF_ONLY[name]!r}')
+        if name == 'joint_names':
+            names = list(value)
+            if not names or len(set(names)) != len(names) or not all(names):
+                raise ParameterError(f'joint_names must be distinct non-empty names, got '
+                                     f'{names}')
+        current = getattr(self, 'nd', None)
+        if name == 'variant' and current is not None and value != current.variant:
+            raise ParameterError('with N joints the variant is fixed at start')
+        if name.endswith(('velocity_threshold', 'max_force', 'max_damping')):
+            self._make_nd_guards(pending)
+
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
-        if name == 'method' and value not in METHODS:
+        if name == 'method' and value not in GRAPH_METHODS:
             raise ParameterError(f'unknown method {value!r}; expected one of '
-                                 f'{", ".join(METHODS)}')
+                                 f'{", ".join(GRAPH_METHODS)}')
+        if pending['kinematics']:
+            self._validate_nd(name, value, pending)
+        elif name == 'method' and value not in METHODS:
+            raise ParameterError(f'method {value!r} needs N joints (kinematics set); with '
+                                 f'one joint: {", ".join(METHODS)}')
         if name == 'variant' and value not in VARIANTS:
             raise ParameterError(f'unknown variant {value!r}; expected one of '
                                  f'{", ".join(VARIANTS)}')
@@ -133,6 +241,14 @@ class PassivationNode(GraphNode):
     def _apply(self, changes: dict[str, Any]) -> None:
         v = dict(self._params.values)
         v.update(changes)
+        if self.nd is not None:
+            if 'method' in changes:
+                self.nd.set_method(v['method'])
+                self._pending_switch = True
+            if any(k.endswith(('velocity_threshold', 'max_force', 'max_damping'))
+                   for k in changes):
+                self.nd.set_guards(*self._make_nd_guards(v))
+            return
         if 'method' in changes or 'variant' in changes:
             self.pas.set_method(v['method'], v['variant'])
             self._pending_switch = True
@@ -142,7 +258,11 @@ class PassivationNode(GraphNode):
             self.pas.max_effort = unlimited_if_zero(v['max_effort'])
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
-        self.pas.reset()
+        if self.nd is not None:
+            for p in self.nd.methods.values():
+                p.reset()
+        else:
+            self.pas.reset()
         response.success = True
         response.message = 'energy observer and memory cleared'
         return response
@@ -233,10 +353,140 @@ class PassivationNode(GraphNode):
         p[14] = pas.dt
         self._state_pub.publish(st)
 
+    # -- N joints ------------------------------------------------------------------------
+    def _nd_valid(self, values: Any, n: int) -> bool:
+        if len(values) != n:
+            return False
+        isfinite = math.isfinite
+        for v in values:
+            if not isfinite(v):
+                return False
+        return True
+
+    def _on_joint_state_nd(self, msg: JointState) -> None:
+        n = len(self.joint_names)
+        if not (msg.name == self.joint_names and self._nd_valid(msg.position, n)
+                and self._nd_valid(msg.velocity, n) and self._nd_valid(msg.effort, n)):
+            self._reject('malformed')
+            return
+        ns = stamp_ns(msg.header.stamp)
+        if ns == self._observed_ns:
+            if ns == self._last_ns:
+                self._cmd_pub.publish(self._cmd)  # the device re-sent a sample we answered
+            return
+        if ns < self._observed_ns:
+            self._reject('stale')
+            return
+        if self._wait_for:
+            if self._state_pub.get_subscription_count() < self._wait_for:
+                return  # not yet: the device will send this sample again
+            self._wait_for = 0
+        nd = self.nd
+        assert nd is not None
+        if self._observed_ns >= 0 and self._last_ns != self._observed_ns:
+            # The previous sample got no answer in time: observe it now (its energy term is
+            # the exact work the device reported), with the environment's last answer.
+            nd.step(self._nd_q, self._nd_qd, self._nd_fc, self._nd_applied, self._nd_ref,
+                    self._nd_contact)
+            self.unanswered += 1
+        q, qd, applied = self._nd_q, self._nd_qd, self._nd_applied
+        pos, vel, eff = msg.position, msg.velocity, msg.effort
+        for j in range(n):
+            q[j] = pos[j]
+            qd[j] = vel[j]
+            applied[j] = -eff[j]
+        self.observed += 1
+        self._observed_ns = ns
+        self._observed = msg
+        env = self._env.pop(ns, None)
+        if self._env:
+            for old in [s for s in self._env if s < ns]:
+                del self._env[old]
+                self._reject('superseded')
+        if env is not None:
+            self._control_nd(ns, msg, env)
+
+    def _on_env_nd(self, msg: JointState) -> None:
+        n = len(self.joint_names)
+        if not (self._nd_valid(msg.position, n) and self._nd_valid(msg.effort, n)
+                and self._nd_valid(msg.velocity, self._width)):
+            self._reject('malformed')
+            return
+        ns = stamp_ns(msg.header.stamp)
+        if ns == self._observed_ns and ns != self._last_ns and self._observed is not None:
+            self._control_nd(ns, self._observed, msg)
+        elif ns > self._observed_ns:
+            self._env[ns] = msg  # its joint state is still on the way
+            if len(self._env) > _PENDING:
+                del self._env[min(self._env)]
+                self._reject('unmatched')
+        elif ns != self._last_ns:
+            self._reject('superseded')
+
+    def _control_nd(self, ns: int, js: JointState, env: JointState) -> None:
+        nd = self.nd
+        assert nd is not None
+        fc, ref, contact = self._nd_fc, self._nd_ref, self._nd_contact
+        eff, pos, block = env.effort, env.position, env.velocity
+        n = len(fc)
+        for j in range(n):
+            fc[j] = -eff[j]
+            ref[j] = pos[j]
+        for i in range(self._width):
+            contact[i] = block[i]
+        f = nd.step(self._nd_q, self._nd_qd, fc, self._nd_applied, ref, contact)
+        self._last_ns = ns
+        if self._pending_switch:
+            self._pending_switch = False
+            self.switches.append((ns, nd.method, nd.variant))
+            self.get_logger().info(f'switched to {nd.method} at sample stamp {ns} ns')
+        cmd = self._cmd
+        copy_stamp(cmd.header.stamp, js.header.stamp)
+        effort = cmd.effort
+        for j in range(n):
+            effort[j] = -f[j]
+        self._cmd_pub.publish(cmd)
+        st = self._state
+        copy_stamp(st.header.stamp, js.header.stamp)
+        p = st.position
+        active, counts = nd.active, nd.counts
+        p[0] = active.energy
+        p[1] = counts['velocity_guard_count']
+        p[2] = counts['force_guard_count']
+        p[3] = counts['damping_guard_count']
+        p[4] = counts['passivation_count']
+        p[5] = NDOF_METHODS.index(nd.method)
+        p[6] = VARIANTS.index(nd.variant)
+        p[7] = nd.dt
+        i = 8
+        fd = active.passivation_force
+        for j in range(n):
+            p[i + j] = f[j]
+            p[i + n + j] = fd[j]
+            p[i + 2 * n + j] = fc[j]
+        i += 3 * n
+        faces = nd.faces
+        face_energy = nd.methods['edcc_normal'].face_energy
+        reference = active.reference_energy
+        for k in range(faces):
+            p[i + k] = face_energy[k]
+            p[i + faces + k] = reference[k]
+        self._state_pub.publish(st)
+
     def on_shutdown(self) -> None:
         # The last word to the device is zero torque, whatever the method.
-        self._cmd.effort[0] = 0.0
+        effort = self._cmd.effort
+        for j in range(len(effort)):
+            effort[j] = 0.0
         self._cmd_pub.publish(self._cmd)
+        if self.nd is not None:
+            counts = self.nd.counts
+            self.get_logger().info(
+                f'finished: observed {self.observed} samples, answered '
+                f'{self.nd.steps - self.unanswered} ({self.unanswered} late); dropped {self.dropped}; guards: velocity '
+                f'{counts["velocity_guard_count"]}, force {counts["force_guard_count"]}, '
+                f'damping {counts["damping_guard_count"]}')
+            return
         self.get_logger().info(
             f'finished: observed {self.observed} samples, answered {self.pas.steps}; '
             f'dropped {self.dropped}; guards: '

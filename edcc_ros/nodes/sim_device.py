@@ -23,10 +23,18 @@ are published on ``~/timing`` (DiagnosticArray, 1 Hz) and logged at the end.
 answer to sample k acts over exactly [k+D, k+D+1] if it arrived before sample k+D was
 published, and an interval whose answer did not gets zero (counted *late*). The delay is then
 the constant the passivation predicts across (its ``command_delay`` D, ``unanswered: zero``).
+
+*N joints* (``kinematics`` set; docs/multidof-graph.md): the N-DOF device of the core
+(:func:`edcc_ros.core.multidof_graph.make_nd_device`: ``cartesian`` axes or the ``planar_arm``)
+with the hand of the N-DOF ``scenario``, its joints ``joint_names``, per joint
+``joint_mass``, ``joint_damping`` and ``initial_positions``; ``joint_states`` carries N
+values per field. Lockstep and real time (newest command) as above; timed commands are 1-DOF
+only. The run ends, as offline, when the tool leaves ``divergence_limit`` around its start.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 import json
 import math
 import threading
@@ -39,13 +47,16 @@ from sensor_msgs.msg import JointState
 
 from edcc_ros.core.device.loop import DeviceLoop, LOCKSTEP, NEWEST, StampRing, TIMED
 from edcc_ros.core.device.protocol import TIMED_WINDOW
+from edcc_ros.core.multidof_graph import KINEMATICS, make_nd_device, NdDeviceLoop
+from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS
 from edcc_ros.core.plants import make_plant, REGISTRY as PLANTS
 from edcc_ros.core.scenarios import get_scenario, make_setpoint, SCENARIOS, SETPOINTS
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
                                    fed_in_process, GraphNode, joint_message, MODES, run,
-                                   SampleIntake, sample_qos, set_stamp, stamp_ns,
+                                   SampleIntake, sample_qos, set_stamp, stamp_ns, Throttle,
                                    unlimited_if_zero, user_values, zero_if_unlimited)
+from edcc_ros.runtime.graph import nd_scenario_parameters
 from edcc_ros.runtime.realtime import freeze_startup_objects
 
 #: Every registered plant's parameters (name -> (default, description)), each declared once.
@@ -62,12 +73,18 @@ class SimDevice(GraphNode):
         v = self._params.start()
         self.mode: str = v['mode']
         self.dt = 1.0 / v['rate_hz']
+        self.nd = bool(v['kinematics'])
+        self.device: DeviceLoop | NdDeviceLoop
         with user_values():
-            self.device = self._make_device(v)
+            self.device = self._make_nd_device(v) if self.nd else self._make_device(v)
         self.joint_name: str = v['joint_name']
+        self.joint_names: list[str] = ([str(n) for n in v['joint_names']] if self.nd
+                                       else [self.joint_name])
         self.steps = int(round(v['duration'] / self.dt)) if v['duration'] > 0 else -1
         self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
                                          self.joint_name, unnamed_ok=True)
+        self._malformed_nd = 0
+        self._malformed_log = Throttle(1.0)
         self.diverged = False
         self._limit: float = v['divergence_limit']
         qos = sample_qos(self.mode)
@@ -75,7 +92,7 @@ class SimDevice(GraphNode):
         self._timing_pub = self.create_publisher(DiagnosticArray, '~/timing', DIAGNOSTICS_QOS)
         self._cmd_sub = self.create_subscription(JointState, 'effort_command', self._on_command,
                                                  qos)
-        self._msg = joint_message([self.joint_name], 'position', 'velocity', 'effort')
+        self._msg = joint_message(self.joint_names, 'position', 'velocity', 'effort')
         # Guards the device loop and the stamps between the executor (commands) and the
         # real-time thread (ticks and steps).
         self._lock = threading.Lock()
@@ -117,10 +134,26 @@ class SimDevice(GraphNode):
     def _declare(self) -> None:
         d = self._params.declare
         scen = d('scenario', 'wall_18k', 'scenario whose device to simulate; its values are '
-                 'the defaults of the parameters below', read_only=True,
-                 choices=tuple(SCENARIOS))
-        sc = get_scenario(scen)
+                 'the defaults of the parameters below (an N-DOF one: its device and hand)',
+                 read_only=True, choices=tuple(SCENARIOS) + tuple(NDOF_SCENARIOS))
+        nd = (nd_scenario_parameters(get_nd_scenario(scen), 'edcc')['sim_device']
+              if scen in NDOF_SCENARIOS else {})
+        sc = get_scenario(scen if not nd else 'wall_18k')
         pp = dict(sc.plant_params)
+        d('kinematics', nd.get('kinematics', ''), "N joints: the device's kinematics "
+          "(cartesian | planar_arm); '' for the 1-DOF plant", read_only=True,
+          choices=('',) + KINEMATICS)
+        d('joint_names', list(nd.get('joint_names', ['x', 'y', 'z'])), 'N joints: joint '
+          'names in joint_states, in order', read_only=True)
+        d('link_lengths', list(nd.get('link_lengths', [0.2, 0.2])), 'planar_arm: link '
+          'lengths l1, l2 [m]', read_only=True)
+        d('joint_mass', list(nd.get('joint_mass', [0.2, 0.2, 0.2])), 'N joints: mass [kg] '
+          '(Cartesian axis, device plus hand) or inertia [kg·m^2] (arm joint) per joint',
+          read_only=True)
+        d('joint_damping', list(nd.get('joint_damping', [0.0, 0.0, 0.0])), 'N joints: '
+          'viscous damping per joint [N·s/m or N·m·s/rad]', read_only=True)
+        d('initial_positions', list(nd.get('initial_positions', [0.0, 0.0, 0.0])),
+          'N joints: start joint coordinates, at rest [m or rad]', read_only=True)
         d('mode', 'lockstep', 'timing mode', read_only=True, choices=MODES)
         d('rate_hz', 1.0 / sc.dt, 'sample rate [Hz]', read_only=True, low=1.0, high=20000.0)
         d('duration', sc.duration, 'run length [s]; 0 runs until stopped', read_only=True,
@@ -130,7 +163,7 @@ class SimDevice(GraphNode):
         d('initial_position', float(pp.get('position', 0.0)), 'start position, at rest '
           '[m or rad]', read_only=True)
         for name, (default, desc) in _PLANT_PARAMETERS.items():
-            d(name, float(pp.get(name, default)), desc, read_only=True,
+            d(name, float(nd.get(name, pp.get(name, default))), desc, read_only=True,
               low=-1e9 if name == 'human_force' else 0.0, high=1e9)
         d('hand_setpoint', sc.setpoint, 'hand set-point law (empty: none)', read_only=True,
           choices=('',) + tuple(SETPOINTS))
@@ -139,12 +172,14 @@ class SimDevice(GraphNode):
               f'sine set-point {key} [m, m, Hz]', read_only=True)
         d('encoder_resolution', sc.resolution, 'encoder resolution [m or rad]; 0 exact',
           read_only=True, low=0.0, high=1.0)
-        d('max_effort', zero_if_unlimited(sc.max_effort),
+        d('max_effort', float(nd.get('max_effort', zero_if_unlimited(sc.max_effort))),
           'actuator saturation [N or N·m]; 0 for none', read_only=True, low=0.0, high=1e9)
         d('velocity_cutoff_hz', sc.velocity_cutoff_hz, 'velocity low-pass cutoff [Hz]; 0 off',
           read_only=True, low=0.0, high=1e5)
-        d('divergence_limit', sc.divergence_limit, 'stop the run when |position| exceeds this '
-          '[m or rad], as the offline simulation does', read_only=True, low=0.0, high=1e9)
+        d('divergence_limit', float(nd.get('divergence_limit', sc.divergence_limit)),
+          'stop the run when |position| exceeds this [m or rad] (N joints: the tool\'s '
+          'distance from its start [m]), as the offline simulation does', read_only=True,
+          low=0.0, high=1e9)
         d('wait_for_subscribers', 0, 'start only once joint_states has this many matched '
           'subscribers (so observers miss nothing)', read_only=True, low=0, high=100)
         d('latency_samples', 300_000, 'real time: command arrival latencies kept (the first '
@@ -166,6 +201,20 @@ class SimDevice(GraphNode):
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name == 'mode' and value not in MODES:
             raise ParameterError(f'mode must be one of {MODES}, got {value!r}')
+        if pending['kinematics']:
+            if name == 'scenario' and value not in NDOF_SCENARIOS:
+                raise ParameterError(f'kinematics {pending["kinematics"]!r} needs an N-DOF '
+                                     f'scenario (its hand): one of {", ".join(NDOF_SCENARIOS)}')
+            if name in ('command_delay', 'velocity_cutoff_hz') and value:
+                raise ParameterError(f'{name} is 1-DOF only; with N joints it must be 0')
+            if name == 'joint_names':
+                names = [str(n) for n in value]
+                if not names or len(set(names)) != len(names) or not all(names):
+                    raise ParameterError(f'joint_names must be distinct non-empty names, '
+                                         f'got {names}')
+        elif name == 'scenario' and value in NDOF_SCENARIOS:
+            raise ParameterError(f'scenario {value!r} is N-DOF: set kinematics (one of '
+                                 f'{", ".join(KINEMATICS)})')
         if name in ('mode', 'command_delay') and pending['command_delay'] and \
                 pending['mode'] != 'realtime':
             raise ParameterError('command_delay is for real time; lockstep answers every sample')
@@ -182,7 +231,7 @@ class SimDevice(GraphNode):
     @property
     def bad_commands(self) -> int:
         """Malformed commands, and answers to samples never published."""
-        return self._commands_in.rejected + self.device.bad
+        return self._commands_in.rejected + self._malformed_nd + self.device.bad
 
     def _make_device(self, v: dict[str, Any]) -> DeviceLoop:
         kind = PLANTS[v['plant']]
@@ -199,19 +248,33 @@ class SimDevice(GraphNode):
         return DeviceLoop(plant, self.dt, v['encoder_resolution'], cap,
                           v['velocity_cutoff_hz'], delay, timing)
 
+    def _make_nd_device(self, v: dict[str, Any]) -> NdDeviceLoop:
+        sc = get_nd_scenario(v['scenario'])
+        hand = replace(sc.make_hand(), stiffness=v['hand_stiffness'],
+                       damping=v['hand_damping'])
+        device = make_nd_device(
+            v['kinematics'], self.dt, len(v['joint_names']), hand,
+            [float(q) for q in v['initial_positions']], [float(m) for m in v['joint_mass']],
+            [float(b) for b in v['joint_damping']], v['encoder_resolution'],
+            unlimited_if_zero(v['max_effort']), [float(lv) for lv in v['link_lengths']])
+        return NdDeviceLoop(device, LOCKSTEP if self.mode == 'lockstep' else NEWEST)
+
     # -- sampling ----------------------------------------------------------------------
     def _sample_ns(self, k: int) -> int:
         return k * int(round(self.dt * 1e9))
 
     def _publish_sample(self) -> None:
         """Begin the next sample and publish it (or end a diverged run)."""
-        q = self.device.plant.position
+        device = self.device
+        if isinstance(device, NdDeviceLoop):
+            self._publish_nd_sample(device)
+            return
+        q = device.plant.position
         if not (math.isfinite(q) and abs(q) <= self._limit):
             self.get_logger().warn(f'position {q!r} beyond divergence_limit: run ended')
             self.diverged = True
             self.finished = True
             return
-        device = self.device
         with self._lock:
             device.tick()
         y, v = device.read()
@@ -226,17 +289,63 @@ class SimDevice(GraphNode):
         self._pub.publish(msg)
         self._last_publish = time.monotonic()
 
+    def _publish_nd_sample(self, device: NdDeviceLoop) -> None:
+        dist = device.distance_from_start()
+        if not (math.isfinite(dist) and dist <= self._limit):
+            self.get_logger().warn(f'tool {dist!r} m from its start, beyond divergence_limit: '
+                                   'run ended')
+            self.diverged = True
+            self.finished = True
+            return
+        with self._lock:
+            device.tick()
+            y, v = device.read()
+            applied = device.applied
+        msg = self._msg
+        ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
+        set_stamp(msg.header.stamp, ns)
+        pos, vel, eff = msg.position, msg.velocity, msg.effort
+        for j in range(device.joints):
+            pos[j] = y[j]
+            vel[j] = v[j]
+            eff[j] = applied[j]
+        with self._lock:
+            self._stamps.record(device.index, ns)
+        self._pub.publish(msg)
+        self._last_publish = time.monotonic()
+
     def _resend(self) -> None:
         if (self.mode == 'lockstep' and not self.finished
                 and time.monotonic() - self._last_publish > self._resend_timeout):
             self._pub.publish(self._msg)
             self._last_publish = time.monotonic()
 
+    def _nd_command_ok(self, msg: JointState) -> bool:
+        effort, names = msg.effort, msg.name
+        ok = len(effort) == len(self.joint_names) and (not names or names == self.joint_names)
+        if ok:
+            for e in effort:
+                if not math.isfinite(e):
+                    ok = False
+                    break
+        if not ok:
+            self._malformed_nd += 1
+            if self._malformed_log.ready():
+                self.get_logger().warning(f'dropping malformed effort_command '
+                                          f'({self._malformed_nd} so far)')
+        return ok
+
     def _on_command(self, msg: JointState) -> None:
         arrival = time.time_ns()
-        if not self._commands_in.accept(msg):
-            return
-        effort = float(msg.effort[0])
+        effort: Any
+        if self.nd:
+            if not self._nd_command_ok(msg):
+                return
+            effort = msg.effort
+        else:
+            if not self._commands_in.accept(msg):
+                return
+            effort = float(msg.effort[0])
         ns = stamp_ns(msg.header.stamp)
         if self.mode == 'realtime':
             i = self._latency_n

@@ -157,10 +157,27 @@ def scenario_parameters(scenario: Scenario, method: str, variant: str = 'dissipa
     return {'sim_device': device, 'virtual_environment': env, 'passivation': pas}
 
 
+class _ParamsDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper, quoting the strings rcl's YAML 1.1 parser reads as booleans
+    (``y``, ``n``: the joint names of a Cartesian device) and PyYAML does not, and writing
+    a list two nodes share twice (rcl does not read YAML aliases)."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def _quoted_str(dumper: yaml.SafeDumper, value: str) -> yaml.Node:
+    style = "'" if value.lower() in ('y', 'n') else None
+    return dumper.represent_scalar('tag:yaml.org,2002:str', value, style=style)
+
+
+_ParamsDumper.add_representer(str, _quoted_str)
+
+
 def write_params_file(path: Path, params: dict[str, dict[str, Any]]) -> Path:
     """Write ``{node: {param: value}}`` as a ROS parameters file (floats round-trip)."""
     doc = {node: {'ros__parameters': values} for node, values in params.items()}
-    path.write_text(yaml.safe_dump(doc, sort_keys=True))
+    path.write_text(yaml.dump(doc, Dumper=_ParamsDumper, sort_keys=True))
     return path
 
 
@@ -173,7 +190,7 @@ def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'di
                            duration: float | None = None) -> dict[str, dict[str, Any]]:
     """Node parameters that make the graph run the N-DOF ``scenario`` as
     :func:`~edcc_ros.core.multidof_scenarios.simulate_nd` does (docs/multidof-graph.md)."""
-    p = dict(scenario.device_params)
+    p: dict[str, Any] = dict(scenario.device_params)
     kind = scenario.device
     arm = kind == 'planar_arm'
     joints = 2 if arm else scenario.task_dim
@@ -185,7 +202,7 @@ def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'di
             return [float(value)] * joints
         return [float(v) for v in value]
 
-    limit = float(p.get('max_effort', math.inf))  # type: ignore[arg-type]
+    limit = float(p.get('max_effort', math.inf))
     common = {'mode': mode, 'kinematics': kind, 'joint_names': names}
     device: dict[str, Any] = {
         **common, 'scenario': scenario.name, 'rate_hz': 1.0 / scenario.dt,
@@ -194,7 +211,7 @@ def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'di
         'joint_mass': per_joint(p['inertia'] if arm else p['mass']),
         'joint_damping': per_joint(p.get('damping', 0.0)),
         'initial_positions': [float(q) for q in scenario.start_joints()],
-        'encoder_resolution': float(p.get('resolution', 0.0)),  # type: ignore[arg-type]
+        'encoder_resolution': float(p.get('resolution', 0.0)),
         'max_effort': limit if math.isfinite(limit) else 0.0,
         'hand_stiffness': scenario.hand_stiffness, 'hand_damping': scenario.hand_damping,
         'divergence_limit': scenario.divergence_limit,
