@@ -32,7 +32,7 @@ import threading
 import time
 from typing import Any, Callable, Sequence
 
-from edcc_ros.api.experiment_args import check_groups, HARDWARE_GROUP
+from edcc_ros.api.experiment_args import check_groups, HARDWARE_GROUP, ND_REALTIME_GROUP
 from edcc_ros.analysis.records import build_record
 from edcc_ros.analysis.multidof import nd_metrics
 from edcc_ros.api.multidof import nd_trajectory, save_trajectory
@@ -442,8 +442,9 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
         else:
             # In real time the loop's three nodes share one process by default: three Python
             # processes on two cores leave the passivation too many samples unanswered.
-            groups = process_groups(graph, args.group if args.group is not None
-                                    else list(HARDWARE_GROUP) if hardware else [])
+            default = (list(HARDWARE_GROUP) if hardware else list(ND_REALTIME_GROUP)
+                       if getattr(args, 'ndof', False) and args.mode == 'realtime' else [])
+            groups = process_groups(graph, args.group if args.group is not None else default)
             device_group = next(g for g in groups if any(s.name == device_node for s in g))
             for group in groups:
                 if group is not device_group:

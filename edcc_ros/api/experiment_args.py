@@ -31,6 +31,10 @@ MODES = ('lockstep', 'realtime')
 DEVICES = ('sim', 'emulator', 'serial')
 #: The process layout of a real-time run on hardware or the emulator, unless --group is given.
 HARDWARE_GROUP = ('virtual_environment,passivation,device_driver',)
+#: The same for an N-DOF scenario in real time: in three processes on two cores most commands
+#: come a sample late (docs/multidof-graph.md, "Real time"), and the passivation's prediction
+#: assumes they do not.
+ND_REALTIME_GROUP = ('sim_device,virtual_environment,passivation',)
 #: Parameters with a fixed set of values (the nodes declare the same ``choices``).
 CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ('passivation', 'method'): GRAPH_METHODS,
@@ -143,7 +147,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--group', action='append', metavar='NODE,NODE',
                     help='run these graph nodes together in one process (repeatable); '
                     'the others run one per process. Default with --device emulator|serial: '
-                    f'{HARDWARE_GROUP[0]} (--group device_driver runs each node alone)')
+                    f'{HARDWARE_GROUP[0]} (--group device_driver runs each node alone); with '
+                    f'an N-DOF scenario in real time: {ND_REALTIME_GROUP[0]}')
     ap.add_argument('--param', action='append', default=[], metavar='NODE:NAME=VALUE',
                     help='override a node parameter (repeatable); VALUE is read as '
                     '`ros2 param set` reads it (YAML): tdpa, 2.5, true')
