@@ -15,7 +15,8 @@ import pytest
 from edcc_ros.core.multidof import NDOF_METHODS
 from edcc_ros.core.multidof_graph import (contact_width, joint_reference, make_kinematics,
                                           make_nd_device, nd_method, nd_state_fields,
-                                          NdEnvironmentStage, NdPassivationStage)
+                                          NdDeviceLoop, NdEnvironmentStage,
+                                          NdPassivationStage)
 from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS, simulate_nd
 from edcc_ros.core.validation import ParameterError
 
@@ -28,9 +29,9 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dic
     joints = 2 if arm else sc.task_dim
     links = (p['l1'], p['l2']) if arm else ()
     mass = p['inertia'] if arm else (p['mass'],) * joints
-    device = make_nd_device(sc.device, sc.dt, joints, sc.make_hand(), sc.start_joints(),
-                            mass, (p['damping'],) * joints if isinstance(p['damping'], float)
-                            else p['damping'], 0.0, p['max_effort'], links)
+    device = NdDeviceLoop(make_nd_device(
+        sc.device, sc.dt, joints, sc.make_hand(), sc.start_joints(), mass,
+        (p['damping'],) * joints, 0.0, p['max_effort'], links))
     kin = make_kinematics(sc.device, joints, links)
     env = sc.make_environment()
     stage = NdEnvironmentStage(kin, env, joint_reference(kin, env, sc.start, sc.elbow))
@@ -42,15 +43,16 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dic
     for k in range(sc.steps):
         if switch is not None and k == switch[0]:
             pas.set_method(switch[1])
-        device.read()
-        assert stage.evaluate(device.position, device.velocity)
+        device.tick()
+        q, qd = device.read()
+        assert stage.evaluate(q, qd)
         env_effort = [-v for v in stage.fc]        # environment/effort carries -f_c
         fc = [-v for v in env_effort]
-        f = pas.step(device.position, device.velocity, fc, applied_prev, stage.reference,
-                     stage.contact)
+        f = pas.step(q, qd, fc, applied_prev, stage.reference, stage.contact)
         for j in range(joints):
             effort[j] = -f[j]
-        applied = device.write(effort)
+        assert device.answer(effort, device.index)
+        applied = device.step()
         for j in range(joints):
             applied_prev[j] = -applied[j]
         energy.append(pas.energy)
@@ -100,3 +102,22 @@ def test_stage_rejects_a_contact_block_of_the_wrong_size() -> None:
     with pytest.raises(ParameterError, match='contact block'):
         pas.step([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 4)
     assert math.isfinite(pas.energy)
+
+
+def test_device_loop_counts_late_and_missing_commands_as_sim_device_does() -> None:
+    sc = get_nd_scenario('wall_3d_slide')
+    dev = NdDeviceLoop(sc.make_device(), 'newest')
+    dev.tick()
+    dev.read()
+    dev.step()                       # no command yet: zero, counted unanswered
+    assert dev.unanswered == 1 and dev.applied == [0.0, 0.0, 0.0]
+    dev.tick()
+    assert not dev.answer([1.0, 2.0, 3.0], dev.index + 1)  # a sample not taken yet
+    assert dev.bad == 1
+    assert dev.answer([1.0, 2.0, 3.0], dev.index - 1)      # an answer to the sample before
+    dev.step()
+    assert dev.late == 1 and dev.applied == [1.0, 2.0, 3.0]
+    lock = NdDeviceLoop(sc.make_device())
+    lock.tick()
+    assert lock.answer([0.5] * 3, 0) and not lock.answer([0.7] * 3, 0)  # a duplicate
+    assert lock.step() == [0.5] * 3 and lock.distance_from_start() > 0.0

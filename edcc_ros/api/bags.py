@@ -19,11 +19,12 @@ position-energy and stiffness profile of the first press and release) and
 
 A bag of an N-joint graph (docs/interfaces.md, "N joints"; its ``passivation/state`` has the
 N-DOF names) is read by :func:`read_nd_bag` into an
-:class:`~edcc_ros.core.multidof_scenarios.NdTrajectory` (:func:`edcc_ros.api.multidof.nd_trajectory`):
-its metrics are :func:`edcc_ros.analysis.multidof.nd_metrics`, its figures
-``<scenario>_path.png``, ``<scenario>_energy.png`` and ``<scenario>_passivation.png``
-(:mod:`edcc_ros.api.multidof`). Joints, faces and kinematics come from the recorded
-parameters (``joint_names``, ``faces``, ``kinematics``, ``link_lengths``).
+:class:`~edcc_ros.core.multidof_scenarios.NdTrajectory`
+(:func:`edcc_ros.api.multidof.nd_trajectory`): its metrics are
+:func:`edcc_ros.analysis.multidof.nd_metrics`, its figures ``<scenario>_path.png``,
+``<scenario>_energy.png`` and ``<scenario>_passivation.png`` (:mod:`edcc_ros.api.multidof`).
+Joints, faces and kinematics come from the recorded parameters (``joint_names``, ``faces``,
+``kinematics``, ``link_lengths``).
 """
 
 from __future__ import annotations

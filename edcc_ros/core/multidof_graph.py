@@ -44,8 +44,8 @@ KINEMATICS = ('cartesian', 'planar_arm')
 #: candidate that keeps the user's sliding free (docs/multidof.md compares them).
 DEFAULT_ND_EDCC = 'edcc_normal'
 #: Every method a node accepts: the 1-DOF ones and the N-DOF ones.
-GRAPH_METHODS = ('none', 'tdpa', 'edcc') + tuple(m for m in NDOF_METHODS
-                                                  if m not in ('none', 'tdpa'))
+GRAPH_METHODS = ('none', 'tdpa', 'edcc') + tuple(
+    m for m in NDOF_METHODS if m not in ('none', 'tdpa'))
 #: The scalar quantities of ``passivation/state`` with N joints, in order; per-joint and
 #: per-face quantities follow (:func:`nd_state_fields`).
 ND_STATE_SCALARS = ('energy', 'velocity_guard_count', 'force_guard_count',

@@ -483,7 +483,8 @@ class PassivationNode(GraphNode):
             counts = self.nd.counts
             self.get_logger().info(
                 f'finished: observed {self.observed} samples, answered '
-                f'{self.nd.steps - self.unanswered} ({self.unanswered} late); dropped {self.dropped}; guards: velocity '
+                f'{self.nd.steps - self.unanswered} ({self.unanswered} late); dropped '
+                f'{self.dropped}; guards: velocity '
                 f'{counts["velocity_guard_count"]}, force {counts["force_guard_count"]}, '
                 f'damping {counts["damping_guard_count"]}')
             return

@@ -177,7 +177,7 @@ class SimDevice(GraphNode):
         d('velocity_cutoff_hz', sc.velocity_cutoff_hz, 'velocity low-pass cutoff [Hz]; 0 off',
           read_only=True, low=0.0, high=1e5)
         d('divergence_limit', float(nd.get('divergence_limit', sc.divergence_limit)),
-          'stop the run when |position| exceeds this [m or rad] (N joints: the tool\'s '
+          'stop the run when |position| exceeds this [m or rad] (N joints: the tool '
           'distance from its start [m]), as the offline simulation does', read_only=True,
           low=0.0, high=1e9)
         d('wait_for_subscribers', 0, 'start only once joint_states has this many matched '

@@ -46,7 +46,7 @@ class VirtualEnvironment(GraphNode):
         d('joint_names', ['x', 'y', 'z'], 'N joints: the joints to answer, in order',
           read_only=True)
         d('link_lengths', [0.2, 0.2], 'planar_arm: link lengths l1, l2 [m]', read_only=True)
-        d('reference_point', [0.0, 0.0, 0.0], "N joints: the task-space point [m] whose "
+        d('reference_point', [0.0, 0.0, 0.0], 'N joints: the task-space point [m] whose '
           "nearest surface point is edcc_axis's reference q*", read_only=True)
         d('elbow', 1.0, 'planar_arm: elbow branch of q* (+1 or -1) [-]', read_only=True,
           low=-1.0, high=1.0)
@@ -120,7 +120,7 @@ class VirtualEnvironment(GraphNode):
     def _validate(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         nd = bool(pending['kinematics'])
         if name == 'environment' and value not in (CARTESIAN if nd else REGISTRY):
-            raise ParameterError(f'environment {value!r} does not fit '
+            raise ParameterError(f'unknown environment {value!r} for '
                                  f'{"N joints" if nd else "one joint"}; expected one of '
                                  f'{", ".join(CARTESIAN if nd else REGISTRY)}')
         if nd and (name in ('environment', 'kinematics', 'joint_names', 'link_lengths',

@@ -1,0 +1,56 @@
+"""run_experiment's command line for the N-DOF scenarios (no rclpy, no processes)."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from edcc_ros.api.experiment import build_parameters
+from edcc_ros.api.experiment_args import ArgumentError, parse
+from edcc_ros.core.multidof_scenarios import get_nd_scenario
+from edcc_ros.runtime.graph import write_params_file
+
+
+def args(tmp_path: Path, *argv: str):  # type: ignore[no-untyped-def]
+    return parse(['--out', str(tmp_path / 'out'), *argv])
+
+
+def test_edcc_is_edcc_normal_and_the_nodes_get_the_scenarios_device(tmp_path: Path) -> None:
+    a = args(tmp_path, '--scenario', 'planar_arm_wall')
+    assert a.method == 'edcc_normal' and a.ndof and a.mode == 'lockstep'
+    params = build_parameters(a)
+    sc = get_nd_scenario('planar_arm_wall')
+    dev, env, pas = (params[n] for n in ('sim_device', 'virtual_environment', 'passivation'))
+    assert dev['kinematics'] == env['kinematics'] == pas['kinematics'] == 'planar_arm'
+    assert dev['joint_names'] == pas['joint_names'] == ['shoulder', 'elbow']
+    assert dev['joint_mass'] == [0.008, 0.004] and dev['max_effort'] == 20.0
+    assert dev['initial_positions'] == pytest.approx(sc.start_joints())
+    assert env['environment'] == 'plane' and env['plane.offset'] == 0.25
+    assert pas['method'] == 'edcc_normal' and pas['faces'] == 1
+    # edcc_normal damps in task space, tdpa and edcc_axis in joint space (the arm's own).
+    assert pas['max_damping'] == 1000.0 and pas['joint_max_damping'] == 8.0
+    assert params['sim_device']['wait_for_subscribers'] == 4
+
+
+def test_the_params_file_reads_back_as_written(tmp_path: Path) -> None:
+    params = build_parameters(args(tmp_path, '--scenario', 'corner_3d', '--method', 'tdpa'))
+    path = write_params_file(tmp_path / 'p.yaml', params)
+    text = path.read_text()
+    # rcl reads a bare y as a boolean and refuses YAML aliases: neither may be written.
+    assert "- 'y'" in text and '&' not in text and '*id' not in text
+    back = yaml.safe_load(text)
+    assert back['passivation']['ros__parameters']['faces'] == 2
+    assert back['sim_device']['ros__parameters']['joint_names'] == ['x', 'y', 'z']
+
+
+@pytest.mark.parametrize('argv,message', [
+    (['--method', 'edcc_axis'], 'for the N-DOF scenarios'),
+    (['--scenario', 'wall_3d_slide', '--device', 'emulator'], 'simulated device'),
+    (['--scenario', 'wall_3d_slide', '--mode', 'realtime', '--command-delay', '2'],
+     '1-DOF only'),
+    (['--scenario', 'wall_3d_slide', '--method', 'pid'], 'invalid choice'),
+])
+def test_what_does_not_fit_is_refused_in_one_line(
+        tmp_path: Path, argv: list[str], message: str) -> None:
+    with pytest.raises(ArgumentError, match=message):
+        args(tmp_path, *argv)
