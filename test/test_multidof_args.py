@@ -54,3 +54,17 @@ def test_what_does_not_fit_is_refused_in_one_line(
         tmp_path: Path, argv: list[str], message: str) -> None:
     with pytest.raises(ArgumentError, match=message):
         args(tmp_path, *argv)
+
+
+def test_the_launch_file_runs_an_nd_scenario_from_a_params_file(tmp_path: Path) -> None:
+    from edcc_ros.runtime.launching import launch_arguments, launch_plan
+    a = {x.name: x.default for x in launch_arguments()}
+    a.update(scenario='sphere_3d', method='edcc', mode='lockstep', duration='1')
+    plan = launch_plan(a, tmp_path)
+    assert [p.name for p in plan] == ['sim_device', 'virtual_environment', 'passivation']
+    files = {p.parameters[1] for p in plan}
+    assert files == {str(tmp_path / 'launch_overrides.yaml')}
+    doc = yaml.safe_load((tmp_path / 'launch_overrides.yaml').read_text())
+    assert doc['passivation']['ros__parameters']['method'] == 'edcc_normal'
+    assert doc['virtual_environment']['ros__parameters']['environment'] == 'sphere'
+    assert doc['sim_device']['ros__parameters']['duration'] == 1.0

@@ -22,10 +22,13 @@ from pathlib import Path
 import tempfile
 from typing import Any
 
-from edcc_ros.core.passivation import METHODS, VARIANTS
+from edcc_ros.core.multidof_graph import GRAPH_METHODS, nd_method
+from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS
+from edcc_ros.core.passivation import VARIANTS
 from edcc_ros.core.scenarios import SCENARIOS, get_scenario
 from edcc_ros.core.validation import ParameterError
-from edcc_ros.runtime.graph import config_dir, load_graph, scenario_parameters, write_params_file
+from edcc_ros.runtime.graph import (config_dir, load_graph, nd_scenario_parameters,
+                                    scenario_parameters, write_params_file)
 
 DEVICES = ('sim', 'driver')
 MODES = ('lockstep', 'realtime')
@@ -50,10 +53,12 @@ def launch_arguments() -> list[LaunchArgument]:
                        'the loop in one process (compose) with hardware_file over params_file',
                        DEVICES),
         LaunchArgument('scenario', '', 'device:=sim only: the core scenario whose parameters '
-                       f'override params_file ({", ".join(SCENARIOS)}); empty: '
-                       f'{DEFAULT_SCENARIO}; none: params_file as it is. With device:=driver '
-                       'the environment is the one of hardware_file'),
-        LaunchArgument('method', 'edcc', 'passivation method', METHODS),
+                       f'override params_file ({", ".join(SCENARIOS)}; N joints: '
+                       f'{", ".join(NDOF_SCENARIOS)}); empty: {DEFAULT_SCENARIO}; none: '
+                       'params_file as it is. With device:=driver the environment is the one '
+                       'of hardware_file'),
+        LaunchArgument('method', 'edcc', 'passivation method (edcc_axis, edcc_normal: N '
+                       'joints, where edcc is edcc_normal)', GRAPH_METHODS),
         LaunchArgument('variant', 'dissipative', 'EDCC variant', VARIANTS),
         LaunchArgument('mode', 'realtime', 'timing mode; lockstep only with device:=sim (a '
                        'device keeps its own time)', MODES),
@@ -113,13 +118,23 @@ def launch_plan(args: dict[str, str], overrides_dir: Path | None = None) -> list
                                  f'{", ".join(a.choices)}')
     duration = _number('duration', args['duration'], float)
     if args['device'] == 'sim':
-        return _sim_plan(args, duration)
+        return _sim_plan(args, duration, overrides_dir)
     return _driver_plan(args, duration, overrides_dir)
 
 
-def _sim_plan(args: dict[str, str], duration: float) -> list[LaunchProcess]:
+def _sim_plan(args: dict[str, str], duration: float,
+              overrides_dir: Path | None = None) -> list[LaunchProcess]:
     name = args['scenario'] or DEFAULT_SCENARIO
     overrides: dict[str, dict[str, Any]] = {}
+    if name in NDOF_SCENARIOS:
+        nd = nd_scenario_parameters(get_nd_scenario(name), nd_method(args['method']),
+                                    args['variant'], args['mode'], duration)
+        # A file, not dicts: launch_ros would write the joint name y unquoted, which rcl
+        # reads as a boolean (write_params_file quotes it).
+        folder = overrides_dir or Path(tempfile.mkdtemp(prefix='edcc_launch_'))
+        path = str(write_params_file(folder / 'launch_overrides.yaml', nd))
+        return [LaunchProcess(spec.executable, spec.name, parameters=[args['params_file'], path])
+                for spec in load_graph()]
     if name != 'none':
         overrides = scenario_parameters(get_scenario(name), args['method'], args['variant'],
                                         args['mode'], duration)
