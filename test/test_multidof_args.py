@@ -27,8 +27,14 @@ def test_edcc_is_edcc_normal_and_the_nodes_get_the_scenarios_device(tmp_path: Pa
     assert dev['initial_positions'] == pytest.approx(sc.start_joints())
     assert env['environment'] == 'plane' and env['plane.offset'] == 0.25
     assert pas['method'] == 'edcc_normal' and pas['faces'] == 1
-    # edcc_normal damps in task space, tdpa and edcc_axis in joint space (the arm's own).
-    assert pas['max_damping'] == 1000.0 and pas['joint_max_damping'] == 8.0
+    # edcc_normal damps in task space, tdpa and edcc_axis in joint space (the arm's own);
+    # an infinite cap is the parameter's 0.
+    g, jg = sc.guards, sc.joint_guards
+    assert jg is not None
+    assert pas['max_force'] == g.max_force and pas['joint_max_force'] == jg.max_force
+    assert pas['joint_velocity_threshold'] == jg.velocity_threshold
+    assert pas['max_damping'] == (g.max_damping if g.max_damping < float('inf') else 0.0)
+    assert pas['prediction'] == sc.prediction and pas['joint_inertia'] == [0.008, 0.004]
     assert params['sim_device']['wait_for_subscribers'] == 4
 
 

@@ -36,7 +36,7 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dic
     env = sc.make_environment()
     stage = NdEnvironmentStage(kin, env, joint_reference(kin, env, sc.start, sc.elbow))
     pas = NdPassivationStage(sc.dt, joints, env.faces, method, 'dissipative', sc.guards,
-                             sc.joint_guards)
+                             sc.joint_guards, inertia=sc.inertia(), prediction=sc.prediction)
     effort = [0.0] * joints
     applied_prev = [0.0] * joints
     energy, force = [], []

@@ -39,7 +39,7 @@ ND_REALTIME_GROUP = ('sim_device,virtual_environment,passivation',)
 CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ('passivation', 'method'): GRAPH_METHODS,
     ('passivation', 'variant'): VARIANTS,
-    ('passivation', 'prediction'): PREDICTIONS,
+    ('passivation', 'prediction'): PREDICTIONS + ('model',),
     ('passivation', 'unanswered'): UNANSWERED,
     ('virtual_environment', 'environment'): tuple(REGISTRY) + tuple(CARTESIAN),
     ('sim_device', 'scenario'): tuple(SCENARIOS) + tuple(NDOF_SCENARIOS),

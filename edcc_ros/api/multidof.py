@@ -16,7 +16,7 @@ Figures (``reproduce_multidof`` and ``analyze_bag`` both draw them): :func:`path
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -114,8 +114,9 @@ def nd_trajectory(joint_states: Sequence[JointSample], env: Sequence[EnvSample],
     last = st[common[-1]] if steps else ()
     counters = {key: int(last[col[name]]) for key, name in _COUNTERS.items()} if steps else {}
     tr = NdTrajectory(scenario=scenario, method=method, variant=variant, dt=dt, slide=slide,
-                      time=np.arange(steps) * dt, true_x=out['x'].copy(), energy=energy,
-                      normal=normal, diverged=diverged, counters=counters, **out)
+                      time=np.arange(steps, dtype=np.float64) * dt, true_x=out['x'].copy(),
+                      energy=energy, normal=normal, diverged=diverged, counters=counters,
+                      **out)
     leading = sum(1 for s in js if s < common[0]) if steps else len(js)
     return tr, len(js) - steps, leading
 
@@ -151,8 +152,8 @@ def _plt() -> Any:
     return plt
 
 
-def _color(label: str) -> str | None:
-    return METHOD_COLORS.get(label.split()[0])
+def _color(label: str) -> str:
+    return METHOD_COLORS.get(label.split()[0], 'k')
 
 
 def path_figure(path: Path, name: str, runs: Mapping[str, NdTrajectory]) -> Path:
@@ -187,6 +188,21 @@ def path_figure(path: Path, name: str, runs: Mapping[str, NdTrajectory]) -> Path
     return path
 
 
+def _two_panels(runs: Mapping[str, NdTrajectory],
+                series: Callable[[NdTrajectory], tuple[np.ndarray, np.ndarray] | None]
+                ) -> tuple[Any, Any, Any]:
+    """A 1 x 2 figure with, for each run, ``series(run)`` (left, right) drawn over time."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    for method, tr in runs.items():
+        curves = series(tr)
+        if curves is None:
+            continue
+        for ax, y in zip(axes, curves):
+            ax.plot(tr.time, y, color=_color(method), label=method, lw=0.9)
+    return plt, fig, axes
+
+
 def _save(plt: Any, fig: Any, axes: Any, path: Path, title: str) -> Path:
     """Grid and legend on every axis, then title, write and close the figure."""
     for ax in axes:
@@ -201,11 +217,7 @@ def _save(plt: Any, fig: Any, axes: Any, path: Path, title: str) -> Path:
 
 def energy_figure(path: Path, name: str, runs: Mapping[str, NdTrajectory]) -> Path:
     """The joint-space energy over time: whole range (symlog) and near zero."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for method, tr in runs.items():
-        for ax in axes:
-            ax.plot(tr.time, tr.energy, color=_color(method), label=method, lw=1.0)
+    plt, fig, axes = _two_panels(runs, lambda tr: (tr.energy, tr.energy))
     axes[0].set_yscale('symlog', linthresh=1e-3)
     axes[0].set(title='energy E (symlog)', xlabel='time [s]', ylabel='E [J]')
     axes[1].set_ylim(-2e-3, 1e-2)
@@ -216,14 +228,8 @@ def energy_figure(path: Path, name: str, runs: Mapping[str, NdTrajectory]) -> Pa
 
 def passivation_figure(path: Path, name: str, runs: Mapping[str, NdTrajectory]) -> Path:
     """The passivation force along the contact normal and tangential to it, over time."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for method, tr in runs.items():
-        if method == 'none':
-            continue
-        normal, tangential = force_components(tr)
-        axes[0].plot(tr.time, normal, color=_color(method), label=method, lw=0.8)
-        axes[1].plot(tr.time, tangential, color=_color(method), label=method, lw=0.8)
+    plt, fig, axes = _two_panels(
+        runs, lambda tr: None if tr.method == 'none' else force_components(tr))
     slide = next(iter(runs.values())).slide
     for ax, title in zip(axes, ('along the normal, F_d . n [N]', 'tangential, |P_t F_d| [N]')):
         ax.axvspan(*slide, color='0.9', zorder=0)

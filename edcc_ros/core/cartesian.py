@@ -26,21 +26,16 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 import math
-from typing import ClassVar, Mapping, Sequence, TypeVar
+from typing import ClassVar, Mapping, Sequence
 
+from edcc_ros.core.registry import Registry
 from edcc_ros.core.validation import finite, non_negative, ParameterError
 
-REGISTRY: dict[str, type['CartesianEnvironment']] = {}
-
-_E = TypeVar('_E', bound='CartesianEnvironment')
-
-
-def register(cls: type[_E]) -> type[_E]:
-    """Class decorator that makes a Cartesian environment available by its ``kind``."""
-    if cls.kind in REGISTRY:
-        raise ValueError(f'Cartesian environment kind {cls.kind!r} registered twice')
-    REGISTRY[cls.kind] = cls
-    return cls
+#: kind -> environment class, in registration order.
+REGISTRY: Registry[str, type['CartesianEnvironment']] = Registry(
+    'Cartesian environment', lambda cls: cls.kind)
+#: Class decorator that makes a Cartesian environment available by its ``kind``.
+register = REGISTRY.register
 
 
 class Contact:
@@ -79,14 +74,17 @@ class CartesianEnvironment(ABC):
         if dim not in (1, 2, 3):
             raise ParameterError(f'task-space dimension must be 1, 2 or 3, got {dim!r}')
         self.dim = dim
+        self._known(params)
+        self.params: dict[str, float] = {}
+        self._apply({**{name: default for name, (default, _) in self.PARAMETERS.items()},
+                     **params})
+
+    def _known(self, params: Mapping[str, float]) -> None:
+        """Refuse, in one line that lists the choices, a parameter this kind does not have."""
         unknown = set(params) - set(self.PARAMETERS)
         if unknown:
             raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for Cartesian '
                                  f'environment {self.kind!r}; expected {sorted(self.PARAMETERS)}')
-        values = {name: default for name, (default, _) in self.PARAMETERS.items()}
-        values.update(params)
-        self.params: dict[str, float] = {}
-        self._apply(values)
 
     def _apply(self, values: Mapping[str, float]) -> None:
         checked = {name: finite(f'{self.kind}.{name}', v) for name, v in values.items()}
@@ -105,9 +103,7 @@ class CartesianEnvironment(ABC):
 
     def update(self, **params: float) -> None:
         """Change parameters at run time; all or nothing, the old values stay on error."""
-        unknown = set(params) - set(self.PARAMETERS)
-        if unknown:
-            raise ParameterError(f'unknown parameter(s) {sorted(unknown)} for {self.kind!r}')
+        self._known(params)
         self._apply({**self.params, **params})
 
     def new_contact(self) -> Contact:
@@ -283,9 +279,4 @@ class Corner(CartesianEnvironment):
 def make_cartesian_environment(kind: str, dim: int = 3,
                                **params: float) -> CartesianEnvironment:
     """Build a registered Cartesian environment by ``kind``, with a clear error if unknown."""
-    try:
-        cls = REGISTRY[kind]
-    except KeyError:
-        raise ParameterError(f'unknown Cartesian environment {kind!r}; expected one of '
-                             f'{", ".join(sorted(REGISTRY))}') from None
-    return cls(dim, **params)
+    return REGISTRY.lookup(kind)(dim, **params)

@@ -30,7 +30,8 @@ from edcc_ros.core.cartesian import CartesianEnvironment
 from edcc_ros.core.device.loop import LOCKSTEP, NEWEST
 from edcc_ros.core.kinematics import (CartesianKinematics, Kinematics, PlanarArm2, times,
                                       transpose_times)
-from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS, NdGuards
+from edcc_ros.core.multidof import (MultiDofPassivator, NDOF_METHODS, NDOF_REGISTRY, NdGuards,
+                                    PREDICTIONS)
 from edcc_ros.core.multidof_plants import (cartesian_device, Hand, MultiDofDevice,
                                            planar_arm_device)
 from edcc_ros.core.passivation import VARIANTS
@@ -201,9 +202,10 @@ class NdPassivationStage:
     and the next sample is that method's answer. Counters count what was applied: each is
     the sum, over samples, of the active method's increments.
 
-    ``edcc_normal`` runs with ``guards`` (task space: it damps along the task-space normals),
-    ``tdpa`` and ``edcc_axis`` with ``joint_guards`` (they damp joint velocities), as
-    :func:`~edcc_ros.core.multidof_scenarios.simulate_nd` does.
+    A method whose rule damps in task space (``edcc_normal``: along the normals) runs with
+    ``guards``, the others (``tdpa``, ``edcc_axis``: joint velocities) with ``joint_guards``,
+    as :func:`~edcc_ros.core.multidof_scenarios.simulate_nd` does. ``prediction`` and
+    ``inertia`` (per joint, for the ``model`` prediction) are the core controller's.
     """
 
     COUNTERS = ('velocity_guard_count', 'force_guard_count', 'damping_guard_count',
@@ -212,13 +214,17 @@ class NdPassivationStage:
     def __init__(self, dt: float, joints: int, faces: int, method: str = 'edcc',
                  variant: str = 'dissipative', guards: NdGuards | None = None,
                  joint_guards: NdGuards | None = None, memory_resolution: float = 0.0,
-                 memory_capacity: int = 1_000_000) -> None:
+                 memory_capacity: int = 1_000_000, inertia: Sequence[float] | None = None,
+                 prediction: str = 'velocity') -> None:
         self.variant = choice('variant', variant, VARIANTS)
+        self.prediction = choice('prediction', prediction, PREDICTIONS)
         guards = guards if guards is not None else NdGuards()
         joint_guards = joint_guards if joint_guards is not None else guards
+        self._task_space = {m: NDOF_REGISTRY.lookup(m).task_space_guards for m in NDOF_METHODS}
         self.methods = {m: MultiDofPassivator(dt, joints, m, self.variant,
-                                              guards if m == 'edcc_normal' else joint_guards,
-                                              faces, memory_resolution, memory_capacity)
+                                              guards if self._task_space[m] else joint_guards,
+                                              faces, memory_resolution, memory_capacity,
+                                              inertia, self.prediction)
                         for m in NDOF_METHODS}
         self._runs = tuple(self.methods.values())
         self.joints, self.faces, self.dt = joints, faces, dt
@@ -239,7 +245,7 @@ class NdPassivationStage:
     def set_guards(self, guards: NdGuards, joint_guards: NdGuards) -> None:
         """New guards from the next sample on (``edcc_normal``: ``guards``; else joint)."""
         for name, p in self.methods.items():
-            g = guards if name == 'edcc_normal' else joint_guards
+            g = guards if self._task_space[name] else joint_guards
             p.guards = g
             for axis in p.axes:
                 axis.set_guards(g.one_dof())

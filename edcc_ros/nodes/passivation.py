@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from edcc_ros.analysis.records import STATE_FIELDS
-from edcc_ros.core.multidof import NDOF_METHODS, NdGuards
+from edcc_ros.core.multidof import NDOF_METHODS, NdGuards, PREDICTIONS as ND_PREDICTIONS
 from edcc_ros.core.multidof_graph import (contact_width, GRAPH_METHODS, KINEMATICS,
                                           nd_state_fields, NdPassivationStage)
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
@@ -87,7 +87,10 @@ class PassivationNode(GraphNode):
           "change it with the driver's", low=0.0, high=1e9)
         d('prediction', 'velocity', 'how the motion is extrapolated over the prediction '
           "horizon: 'velocity' (eq. 8) or 'acceleration' (with command_delay, into stiff "
-          'walls)', read_only=True, choices=PREDICTIONS)
+          "walls); N joints: 'velocity' or 'model' (with joint_inertia)", read_only=True,
+          choices=PREDICTIONS + tuple(p for p in ND_PREDICTIONS if p not in PREDICTIONS))
+        d('joint_inertia', [0.2, 0.2, 0.2], "N joints, prediction 'model': the device's "
+          'inertia per joint [kg or kg·m^2]', read_only=True)
         d('unanswered', 'hold', 'what the device applies over the interval of a sample this '
           "node did not answer in time: 'hold' (the previous command) or 'zero' "
           '(device_driver with timed commands, command_delay >= 1)', read_only=True,
@@ -153,9 +156,12 @@ class PassivationNode(GraphNode):
         names = [str(n) for n in v['joint_names']]
         n, faces = len(names), int(v['faces'])
         self.joint_names = names
+        model = v['prediction'] == 'model'
         self.nd = NdPassivationStage(v['sample_period'], n, faces, v['method'], v['variant'],
                                      *self._make_nd_guards(v), v['memory_resolution'],
-                                     v['memory_capacity'])
+                                     v['memory_capacity'],
+                                     [float(i) for i in v['joint_inertia']] if model else None,
+                                     v['prediction'])
         self._width = contact_width(n, faces)
         # The last joint state observed and the last environment answer, copied (a reused
         # message object may change under a reference): a sample left unanswered is
@@ -202,14 +208,16 @@ class PassivationNode(GraphNode):
                          unlimited_if_zero(v['joint_max_damping'])))
 
     #: 1-DOF options the N-joint controller does not have, with their neutral value.
-    _ONE_DOF_ONLY = {'command_delay': 0, 'max_effort': 0.0, 'prediction': 'velocity',
-                     'unanswered': 'hold', 'encoder_resolution': 0.0,
-                     'velocity_cutoff_hz': 0.0}
+    _ONE_DOF_ONLY = {'command_delay': 0, 'max_effort': 0.0, 'unanswered': 'hold',
+                     'encoder_resolution': 0.0, 'velocity_cutoff_hz': 0.0}
 
     def _validate_nd(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name in self._ONE_DOF_ONLY and value != self._ONE_DOF_ONLY[name]:
             raise ParameterError(f'{name} is a 1-DOF option; with N joints it must be '
                                  f'{self._ONE_DOF_ONLY[name]!r}')
+        if name == 'prediction' and value not in ND_PREDICTIONS:
+            raise ParameterError(f'prediction {value!r} is 1-DOF; with N joints one of '
+                                 f'{", ".join(ND_PREDICTIONS)}')
         if name == 'joint_names':
             names = list(value)
             if not names or len(set(names)) != len(names) or not all(names):

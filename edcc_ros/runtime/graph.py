@@ -229,7 +229,8 @@ def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'di
 
     pas: dict[str, Any] = {
         **common, 'sample_period': scenario.dt, 'method': method, 'variant': variant,
-        'faces': scenario.make_environment().faces,
+        'faces': scenario.make_environment().faces, 'prediction': scenario.prediction,
+        'joint_inertia': scenario.inertia(),
         'velocity_threshold': g.velocity_threshold, 'max_force': cap(g.max_force),
         'max_damping': cap(g.max_damping),
         'joint_velocity_threshold': jg.velocity_threshold,
