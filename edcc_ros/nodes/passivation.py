@@ -26,7 +26,7 @@ environment's previous answer (its energy term is exact; only the memory key is 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -127,6 +127,13 @@ class PassivationNode(GraphNode):
         self._joint_in = SampleIntake(log, 'joint state', ('position', 'velocity', 'effort'),
                                       self.joint_name)
         self._env_in = SampleIntake(log, 'environment effort', ('position', 'effort'))
+        self._state_ok, self._env_ok = self._joint_in.check, self._env_in.check
+        self._observe, self._answer = self._observe_1, self._control
+        self._init_streams(v, [self.joint_name], STATE_FIELDS)
+
+    def _init_streams(self, v: dict[str, Any], names: list[str],
+                      state_fields: Sequence[str]) -> None:
+        """What one joint and N share: counters, the pairing by stamp, topics, messages."""
         self.dropped: dict[str, int] = {'malformed': 0, 'stale': 0, 'superseded': 0,
                                         'unmatched': 0}
         self._reject_log = Throttle(1.0)
@@ -145,8 +152,8 @@ class PassivationNode(GraphNode):
                                  observer_qos(v['mode']))
         self.create_subscription(JointState, 'environment/effort', self._on_env, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self._cmd = joint_message([self.joint_name], 'effort')
-        self._state = joint_message(STATE_FIELDS, 'position')
+        self._cmd = joint_message(names, 'effort')
+        self._state = joint_message(state_fields, 'position')
         self._pending_switch = False
         #: joint states observed (every one the device published, unless the link lost some)
         self.observed = 0
@@ -172,26 +179,11 @@ class PassivationNode(GraphNode):
         self._nd_fc = [0.0] * n
         self._nd_ref = [0.0] * n
         self._nd_contact = [0.0] * self._width
-        self.dropped = {'malformed': 0, 'stale': 0, 'superseded': 0, 'unmatched': 0}
-        self._reject_log = Throttle(1.0)
-        self.switches = []
-        self._env = {}
-        self._observed = None
-        self._observed_ns = -1
-        self._last_ns = -1
         #: samples observed without an answer (their environment came too late)
         self.unanswered = 0
-        qos = sample_qos(v['mode'])
-        self._cmd_pub = self.create_publisher(JointState, 'effort_command', qos)
-        self._state_pub = self.create_publisher(JointState, '~/state', qos)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state_nd,
-                                 observer_qos(v['mode']))
-        self.create_subscription(JointState, 'environment/effort', self._on_env_nd, qos)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self._cmd = joint_message(names, 'effort')
-        self._state = joint_message(nd_state_fields(names, faces), 'position')
-        self._pending_switch = False
-        self.observed = 0
+        self._state_ok, self._env_ok = self._state_ok_nd, self._env_ok_nd
+        self._observe, self._answer = self._observe_nd, self._control_nd
+        self._init_streams(v, names, nd_state_fields(names, faces))
 
     # -- parameters --------------------------------------------------------------------
     @staticmethod
@@ -282,7 +274,7 @@ class PassivationNode(GraphNode):
             self.get_logger().warn(f'dropping {reason} message ({self.dropped[reason]} so far)')
 
     def _on_joint_state(self, msg: JointState) -> None:
-        if not self._joint_in.check(msg):
+        if not self._state_ok(msg):
             self._reject('malformed')
             return
         ns = stamp_ns(msg.header.stamp)
@@ -299,7 +291,7 @@ class PassivationNode(GraphNode):
             self._wait_for = 0
         # Every sample is observed, answered or not: the energy is the exact work of the
         # effort the device applied over each interval it reports.
-        self.pas.observe(msg.position[0], -msg.effort[0])
+        self._observe(msg)
         self.observed += 1
         self._observed_ns = ns
         self._observed = msg
@@ -309,15 +301,15 @@ class PassivationNode(GraphNode):
                 del self._env[old]
                 self._reject('superseded')
         if env is not None:
-            self._control(ns, msg, env)
+            self._answer(ns, msg, env)
 
     def _on_env(self, msg: JointState) -> None:
-        if not self._env_in.check(msg):
+        if not self._env_ok(msg):
             self._reject('malformed')
             return
         ns = stamp_ns(msg.header.stamp)
         if ns == self._observed_ns and ns != self._last_ns and self._observed is not None:
-            self._control(ns, self._observed, msg)
+            self._answer(ns, self._observed, msg)
         elif ns > self._observed_ns:
             self._env[ns] = msg  # its joint state is still on the way
             if len(self._env) > _PENDING:
@@ -326,6 +318,9 @@ class PassivationNode(GraphNode):
         elif ns != self._last_ns:
             # The device has reported a newer sample: this answer would come too late.
             self._reject('superseded')
+
+    def _observe_1(self, msg: JointState) -> None:
+        self.pas.observe(msg.position[0], -msg.effort[0])
 
     def _control(self, ns: int, js: JointState, env: JointState) -> None:
         pas = self.pas
@@ -371,24 +366,17 @@ class PassivationNode(GraphNode):
                 return False
         return True
 
-    def _on_joint_state_nd(self, msg: JointState) -> None:
+    def _state_ok_nd(self, msg: JointState) -> bool:
         n = len(self.joint_names)
-        if not (msg.name == self.joint_names and self._nd_valid(msg.position, n)
-                and self._nd_valid(msg.velocity, n) and self._nd_valid(msg.effort, n)):
-            self._reject('malformed')
-            return
-        ns = stamp_ns(msg.header.stamp)
-        if ns == self._observed_ns:
-            if ns == self._last_ns:
-                self._cmd_pub.publish(self._cmd)  # the device re-sent a sample we answered
-            return
-        if ns < self._observed_ns:
-            self._reject('stale')
-            return
-        if self._wait_for:
-            if self._state_pub.get_subscription_count() < self._wait_for:
-                return  # not yet: the device will send this sample again
-            self._wait_for = 0
+        return (msg.name == self.joint_names and self._nd_valid(msg.position, n)
+                and self._nd_valid(msg.velocity, n) and self._nd_valid(msg.effort, n))
+
+    def _env_ok_nd(self, msg: JointState) -> bool:
+        n = len(self.joint_names)
+        return (self._nd_valid(msg.position, n) and self._nd_valid(msg.effort, n)
+                and self._nd_valid(msg.velocity, self._width))
+
+    def _observe_nd(self, msg: JointState) -> None:
         nd = self.nd
         assert nd is not None
         if self._observed_ns >= 0 and self._last_ns != self._observed_ns:
@@ -399,37 +387,10 @@ class PassivationNode(GraphNode):
             self.unanswered += 1
         q, qd, applied = self._nd_q, self._nd_qd, self._nd_applied
         pos, vel, eff = msg.position, msg.velocity, msg.effort
-        for j in range(n):
+        for j in range(len(q)):
             q[j] = pos[j]
             qd[j] = vel[j]
             applied[j] = -eff[j]
-        self.observed += 1
-        self._observed_ns = ns
-        self._observed = msg
-        env = self._env.pop(ns, None)
-        if self._env:
-            for old in [s for s in self._env if s < ns]:
-                del self._env[old]
-                self._reject('superseded')
-        if env is not None:
-            self._control_nd(ns, msg, env)
-
-    def _on_env_nd(self, msg: JointState) -> None:
-        n = len(self.joint_names)
-        if not (self._nd_valid(msg.position, n) and self._nd_valid(msg.effort, n)
-                and self._nd_valid(msg.velocity, self._width)):
-            self._reject('malformed')
-            return
-        ns = stamp_ns(msg.header.stamp)
-        if ns == self._observed_ns and ns != self._last_ns and self._observed is not None:
-            self._control_nd(ns, self._observed, msg)
-        elif ns > self._observed_ns:
-            self._env[ns] = msg  # its joint state is still on the way
-            if len(self._env) > _PENDING:
-                del self._env[min(self._env)]
-                self._reject('unmatched')
-        elif ns != self._last_ns:
-            self._reject('superseded')
 
     def _control_nd(self, ns: int, js: JointState, env: JointState) -> None:
         nd = self.nd
