@@ -151,39 +151,45 @@ def joint_message(names: Sequence[str], *fields: str) -> Any:
 
 
 class SampleIntake:
-    """Validated intake of one joint's JointState messages: each of ``fields`` holds exactly
-    one finite value, and ``name`` is ``[joint]`` (or, with ``unnamed_ok``, may be empty;
-    with ``joint=None`` it is not looked at).
+    """Validated intake of JointState messages: each of ``fields`` holds one finite value per
+    joint (``widths`` gives a field another length), and ``name`` is the joints' names (or,
+    with ``unnamed_ok``, may be empty; with ``joints=None`` it is not looked at). ``joints``
+    is one joint's name, or the list of N.
 
     :meth:`accept` counts a rejected message in :attr:`rejected` and warns at most once a
     second (a :class:`Throttle`, never per sample). :meth:`check` only answers, for a node
     that sorts rejections itself. Both allocate nothing.
     """
 
-    __slots__ = ('what', 'rejected', '_joint', '_unnamed_ok', '_getters', '_logger', '_log')
+    __slots__ = ('what', 'rejected', '_names', '_unnamed_ok', '_getters', '_logger', '_log')
 
     def __init__(self, logger: RcutilsLogger, what: str, fields: Sequence[str],
-                 joint: str | None = None, *, unnamed_ok: bool = False) -> None:
+                 joints: str | Sequence[str] | None = None, *, unnamed_ok: bool = False,
+                 widths: Mapping[str, int] | None = None) -> None:
         self.what = what
         self.rejected = 0
-        self._joint = joint
+        names = [joints] if isinstance(joints, str) else None if joints is None else list(joints)
+        self._names = names
         self._unnamed_ok = unnamed_ok
-        self._getters = tuple(attrgetter(f) for f in fields)
+        count = 1 if names is None else len(names)
+        widths = widths or {}
+        self._getters = tuple((attrgetter(f), widths.get(f, count)) for f in fields)
         self._logger = logger
         self._log = Throttle(1.0)
 
     def check(self, msg: Any) -> bool:
         """Whether ``msg`` is well-formed (see the class)."""
-        joint = self._joint
-        if joint is not None:
-            names = msg.name
-            if not (len(names) == 1 and names[0] == joint) and (names or not self._unnamed_ok):
-                return False
+        names = self._names
+        if names is not None and msg.name != names and (msg.name or not self._unnamed_ok):
+            return False
         isfinite = math.isfinite
-        for get in self._getters:
+        for get, count in self._getters:
             values = get(msg)
-            if len(values) != 1 or not isfinite(values[0]):
+            if len(values) != count:
                 return False
+            for value in values:
+                if not isfinite(value):
+                    return False
         return True
 
     def accept(self, msg: Any) -> bool:

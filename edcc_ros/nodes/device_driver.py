@@ -44,7 +44,7 @@ from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
                                    fed_in_process, GraphNode, joint_message, REALTIME_QOS, run,
-                                   SampleIntake, set_stamp, stamp_ns, Throttle, user_values)
+                                   SampleIntake, set_stamp, stamp_ns, user_values)
 
 #: Parameters that may change while running (all others are read-only).
 _MUTABLE = ('max_effort', 'command_timeout')
@@ -66,9 +66,7 @@ class DeviceDriver(GraphNode):
             backend = make_backend(v['backend'], v['port'], v['baudrate'], v['backend_options'])
             self.core = DriverCore(backend, self._conversions(v), self._config(v))
         self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
-                                         self.joint_name, unnamed_ok=True)
-        self._malformed_nd = 0
-        self._malformed_log = Throttle(1.0)
+                                         self.joint_names, unnamed_ok=True)
         self._duration_ns = int(round(v['duration'] * 1e9))
         self._first_ns = -1
         self._pub = self.create_publisher(JointState, 'joint_states', REALTIME_QOS)
@@ -288,29 +286,14 @@ class DeviceDriver(GraphNode):
                 self._stop.set()
 
     def _on_command(self, msg: JointState) -> None:
-        if self.core.joints == 1:
-            if self._commands_in.accept(msg):
-                self.core.on_command(stamp_ns(msg.header.stamp), float(msg.effort[0]))
-        elif self._nd_command_ok(msg):
-            self.core.on_command(stamp_ns(msg.header.stamp), msg.effort)
-
-    def _nd_command_ok(self, msg: JointState) -> bool:
-        """N joints: N finite efforts, names empty or ``joint_names`` (counted, throttled
-        warning otherwise; the core drops a non-finite one itself too)."""
-        effort, names = msg.effort, msg.name
-        ok = len(effort) == len(self.joint_names) and (not names or names == self.joint_names)
-        if not ok:
-            self._malformed_nd += 1
-            if self._malformed_log.ready():
-                self.get_logger().warning(
-                    f'dropping malformed effort_command ({len(effort)} efforts, names '
-                    f'{list(names)}; expected {len(self.joint_names)}, {self.joint_names})')
-        return ok
+        if self._commands_in.accept(msg):
+            self.core.on_command(stamp_ns(msg.header.stamp),
+                                 float(msg.effort[0]) if self.core.joints == 1 else msg.effort)
 
     @property
     def bad_commands(self) -> int:
         """Malformed effort commands dropped."""
-        return self._commands_in.rejected + self._malformed_nd
+        return self._commands_in.rejected
 
     # -- services --------------------------------------------------------------------------
     def _respond(self, response: Any, result: tuple[bool, str], what: str) -> Any:

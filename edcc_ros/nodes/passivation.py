@@ -25,7 +25,6 @@ environment's previous answer (its energy term is exact; only the memory key is 
 
 from __future__ import annotations
 
-import math
 from typing import Any, Sequence
 
 from sensor_msgs.msg import JointState
@@ -181,7 +180,13 @@ class PassivationNode(GraphNode):
         self._nd_contact = [0.0] * self._width
         #: samples observed without an answer (their environment came too late)
         self.unanswered = 0
-        self._state_ok, self._env_ok = self._state_ok_nd, self._env_ok_nd
+        log = self.get_logger()
+        self._state_ok = SampleIntake(log, 'joint state', ('position', 'velocity', 'effort'),
+                                      names).check
+        self._env_ok = SampleIntake(log, 'environment effort', ('position', 'effort',
+                                                                'velocity'),
+                                    widths={'position': n, 'effort': n,
+                                            'velocity': self._width}).check
         self._observe, self._answer = self._observe_nd, self._control_nd
         self._init_streams(v, names, nd_state_fields(names, faces))
 
@@ -357,25 +362,6 @@ class PassivationNode(GraphNode):
         self._state_pub.publish(st)
 
     # -- N joints ------------------------------------------------------------------------
-    def _nd_valid(self, values: Any, n: int) -> bool:
-        if len(values) != n:
-            return False
-        isfinite = math.isfinite
-        for v in values:
-            if not isfinite(v):
-                return False
-        return True
-
-    def _state_ok_nd(self, msg: JointState) -> bool:
-        n = len(self.joint_names)
-        return (msg.name == self.joint_names and self._nd_valid(msg.position, n)
-                and self._nd_valid(msg.velocity, n) and self._nd_valid(msg.effort, n))
-
-    def _env_ok_nd(self, msg: JointState) -> bool:
-        n = len(self.joint_names)
-        return (self._nd_valid(msg.position, n) and self._nd_valid(msg.effort, n)
-                and self._nd_valid(msg.velocity, self._width))
-
     def _observe_nd(self, msg: JointState) -> None:
         nd = self.nd
         assert nd is not None

@@ -54,7 +54,7 @@ from edcc_ros.core.scenarios import get_scenario, make_setpoint, SCENARIOS, SETP
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.nodes.common import (apply_realtime_priority, diagnostics, DIAGNOSTICS_QOS,
                                    fed_in_process, GraphNode, joint_message, MODES, run,
-                                   SampleIntake, sample_qos, set_stamp, stamp_ns, Throttle,
+                                   SampleIntake, sample_qos, set_stamp, stamp_ns,
                                    unlimited_if_zero, user_values, zero_if_unlimited)
 from edcc_ros.runtime.graph import nd_scenario_parameters
 from edcc_ros.runtime.realtime import freeze_startup_objects
@@ -82,9 +82,7 @@ class SimDevice(GraphNode):
                                        else [self.joint_name])
         self.steps = int(round(v['duration'] / self.dt)) if v['duration'] > 0 else -1
         self._commands_in = SampleIntake(self.get_logger(), 'effort_command', ('effort',),
-                                         self.joint_name, unnamed_ok=True)
-        self._malformed_nd = 0
-        self._malformed_log = Throttle(1.0)
+                                         self.joint_names, unnamed_ok=True)
         self.diverged = False
         self._limit: float = v['divergence_limit']
         qos = sample_qos(self.mode)
@@ -231,7 +229,7 @@ class SimDevice(GraphNode):
     @property
     def bad_commands(self) -> int:
         """Malformed commands, and answers to samples never published."""
-        return self._commands_in.rejected + self._malformed_nd + self.device.bad
+        return self._commands_in.rejected + self.device.bad
 
     def _make_device(self, v: dict[str, Any]) -> DeviceLoop:
         kind = PLANTS[v['plant']]
@@ -320,32 +318,12 @@ class SimDevice(GraphNode):
             self._pub.publish(self._msg)
             self._last_publish = time.monotonic()
 
-    def _nd_command_ok(self, msg: JointState) -> bool:
-        effort, names = msg.effort, msg.name
-        ok = len(effort) == len(self.joint_names) and (not names or names == self.joint_names)
-        if ok:
-            for e in effort:
-                if not math.isfinite(e):
-                    ok = False
-                    break
-        if not ok:
-            self._malformed_nd += 1
-            if self._malformed_log.ready():
-                self.get_logger().warning(f'dropping malformed effort_command '
-                                          f'({self._malformed_nd} so far)')
-        return ok
-
     def _on_command(self, msg: JointState) -> None:
         arrival = time.time_ns()
         effort: Any
-        if self.nd:
-            if not self._nd_command_ok(msg):
-                return
-            effort = msg.effort
-        else:
-            if not self._commands_in.accept(msg):
-                return
-            effort = float(msg.effort[0])
+        if not self._commands_in.accept(msg):
+            return
+        effort = msg.effort if self.nd else float(msg.effort[0])
         ns = stamp_ns(msg.header.stamp)
         if self.mode == 'realtime':
             i = self._latency_n

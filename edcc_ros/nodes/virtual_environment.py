@@ -30,7 +30,7 @@ from edcc_ros.core.multidof_graph import (joint_reference, KINEMATICS, make_kine
                                           NdEnvironmentStage)
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, MODES, run,
-                                   SampleIntake, sample_qos, Throttle)
+                                   SampleIntake, sample_qos)
 
 
 class VirtualEnvironment(GraphNode):
@@ -67,8 +67,6 @@ class VirtualEnvironment(GraphNode):
         if v['kinematics']:
             self.nd = self._build_nd(v)
             self.joint_names = list(v['joint_names'])
-            self._nd_rejected = 0
-            self._nd_log = Throttle(1.0)
             self.create_subscription(JointState, 'joint_states', self._on_joint_state_nd, qos)
             self._msg = joint_message(self.joint_names, 'position', 'effort')
             self._msg.position = list(self.nd.reference)
@@ -78,13 +76,11 @@ class VirtualEnvironment(GraphNode):
             self.create_subscription(JointState, 'joint_states', self._on_joint_state, qos)
             self._msg = joint_message([self.joint_name], 'position', 'effort')
         self._joint_in = SampleIntake(self.get_logger(), 'joint state', ('position', 'velocity'),
-                                      self.joint_name)
+                                      self.joint_names if self.nd else self.joint_name)
 
     @property
     def dropped(self) -> int:
         """Joint states not answered: malformed, or the force they gave was not finite."""
-        if self.nd is not None:
-            return self._nd_rejected + self.unanswerable
         return self._joint_in.rejected + self.unanswerable
 
     @staticmethod
@@ -148,28 +144,16 @@ class VirtualEnvironment(GraphNode):
     def _on_joint_state_nd(self, msg: JointState) -> None:
         nd = self.nd
         assert nd is not None
-        n = len(self.joint_names)
-        q, qd = msg.position, msg.velocity
-        isfinite = math.isfinite
-        ok = (len(q) == n and len(qd) == n and msg.name == self.joint_names)
-        if ok:
-            for j in range(n):
-                if not (isfinite(q[j]) and isfinite(qd[j])):
-                    ok = False
-                    break
-        if not ok:
-            self._nd_rejected += 1
-            if self._nd_log.ready():
-                self.get_logger().warning(f'dropping malformed joint state '
-                                          f'({self._nd_rejected} so far)')
+        if not self._joint_in.accept(msg):
             return
+        q, qd = msg.position, msg.velocity
         if not nd.evaluate(q, qd):
             self.unanswerable += 1
             return
         out = self._msg
         copy_stamp(out.header.stamp, msg.header.stamp)
         effort, fc = out.effort, nd.fc
-        for j in range(n):
+        for j in range(len(fc)):
             effort[j] = -fc[j]
         block, contact = out.velocity, nd.contact
         for i in range(len(contact)):
