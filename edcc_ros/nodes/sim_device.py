@@ -264,49 +264,32 @@ class SimDevice(GraphNode):
     def _publish_sample(self) -> None:
         """Begin the next sample and publish it (or end a diverged run)."""
         device = self.device
-        if isinstance(device, NdDeviceLoop):
-            self._publish_nd_sample(device)
-            return
-        q = device.plant.position
-        if not (math.isfinite(q) and abs(q) <= self._limit):
-            self.get_logger().warn(f'position {q!r} beyond divergence_limit: run ended')
+        nd = isinstance(device, NdDeviceLoop)
+        excursion = (device.distance_from_start() if isinstance(device, NdDeviceLoop)
+                     else device.plant.position)
+        if not (math.isfinite(excursion) and abs(excursion) <= self._limit):
+            where = (f'tool {excursion!r} m from its start' if nd
+                     else f'position {excursion!r}')
+            self.get_logger().warn(f'{where} beyond divergence_limit: run ended')
             self.diverged = True
             self.finished = True
             return
-        with self._lock:
-            device.tick()
-        y, v = device.read()
         msg = self._msg
-        ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
-        set_stamp(msg.header.stamp, ns)
-        msg.position[0] = y
-        msg.velocity[0] = v
-        msg.effort[0] = device.applied
-        with self._lock:
-            self._stamps.record(device.index, ns)
-        self._pub.publish(msg)
-        self._last_publish = time.monotonic()
-
-    def _publish_nd_sample(self, device: NdDeviceLoop) -> None:
-        dist = device.distance_from_start()
-        if not (math.isfinite(dist) and dist <= self._limit):
-            self.get_logger().warn(f'tool {dist!r} m from its start, beyond divergence_limit: '
-                                   'run ended')
-            self.diverged = True
-            self.finished = True
-            return
-        with self._lock:
-            device.tick()
-            y, v = device.read()
-            applied = device.applied
-        msg = self._msg
-        ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
-        set_stamp(msg.header.stamp, ns)
         pos, vel, eff = msg.position, msg.velocity, msg.effort
-        for j in range(device.joints):
-            pos[j] = y[j]
-            vel[j] = v[j]
-            eff[j] = applied[j]
+        with self._lock:
+            device.tick()
+            if isinstance(device, NdDeviceLoop):
+                y, v = device.read()
+                applied = device.applied
+                for j in range(device.joints):
+                    pos[j] = y[j]
+                    vel[j] = v[j]
+                    eff[j] = applied[j]
+            else:
+                pos[0], vel[0] = device.read()
+                eff[0] = device.applied
+        ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
+        set_stamp(msg.header.stamp, ns)
         with self._lock:
             self._stamps.record(device.index, ns)
         self._pub.publish(msg)
