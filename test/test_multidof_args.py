@@ -38,6 +38,26 @@ def test_edcc_is_edcc_normal_and_the_nodes_get_the_scenarios_device(tmp_path: Pa
     assert params['sim_device']['wait_for_subscribers'] == 4
 
 
+def test_the_emulator_gets_a_driver_of_the_scenarios_axes_with_held_commands(
+        tmp_path: Path) -> None:
+    from edcc_ros.drivers.emulator import nd_scenario_emulator
+    a = args(tmp_path, '--scenario', 'wall_3d_slide', '--device', 'emulator')
+    assert a.ndof and a.mode == 'realtime' and a.method == 'edcc_normal'
+    params = build_parameters(a)
+    drv, pas = params['device_driver'], params['passivation']
+    assert drv['joint_names'] == pas['joint_names'] == ['x', 'y', 'z']
+    assert drv['port'] == str(tmp_path / 'out' / 'device') and drv['auto_enable']
+    # The N-DOF passivation has no prediction across a delay: held commands.
+    assert drv['command_delay'] == 0 and pas['command_delay'] == 0
+    assert pas['kinematics'] == params['virtual_environment']['kinematics'] == 'cartesian'
+    # Each axis converts as the emulator's encoder and amplifier do.
+    emu = nd_scenario_emulator('wall_3d_slide')
+    assert drv['transmission_ratio_per_joint'] == [c.transmission_ratio
+                                                   for c in emu.conversions]
+    assert drv['amplifier_scale_per_joint'] == [c.amplifier_scale for c in emu.conversions]
+    assert drv['max_effort_per_joint'] == [c.max_effort for c in emu.conversions]
+
+
 def test_the_params_file_reads_back_as_written(tmp_path: Path) -> None:
     params = build_parameters(args(tmp_path, '--scenario', 'corner_3d', '--method', 'tdpa'))
     path = write_params_file(tmp_path / 'p.yaml', params)
@@ -51,7 +71,11 @@ def test_the_params_file_reads_back_as_written(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize('argv,message', [
     (['--method', 'edcc_axis'], 'for the N-DOF scenarios'),
-    (['--scenario', 'wall_3d_slide', '--device', 'emulator'], 'simulated device'),
+    (['--scenario', 'planar_arm_wall', '--device', 'emulator'], 'Cartesian device'),
+    (['--scenario', 'wall_3d_slide', '--device', 'serial', '--port', '/dev/null'],
+     'Cartesian device'),
+    (['--scenario', 'wall_3d_slide', '--device', 'emulator', '--command-delay', '2'],
+     '1-DOF only'),
     (['--scenario', 'wall_3d_slide', '--mode', 'realtime', '--command-delay', '2'],
      '1-DOF only'),
     (['--scenario', 'wall_3d_slide', '--method', 'pid'], 'invalid choice'),

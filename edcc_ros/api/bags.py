@@ -8,7 +8,8 @@ From each bag, ``joint_states`` and ``passivation/state`` are aligned by stamp w
 
 - surface: ``position`` of the first ``environment/effort`` message (x*), else the recorded
   parameter ``surface``;
-- scenario: the recorded parameter ``scenario``, else the bag's directory name;
+- scenario: the recorded parameter ``scenario``, else (N joints) that of the
+  ``params.yaml`` run_experiment wrote next to the bag, else the bag's directory name;
 - method and legend: the recorded parameters ``method`` and ``variant`` (e.g.
   ``edcc (dissipative)``; ``tdpa→edcc (dissipative)`` if it was switched during the run),
   else the codes in ``passivation/state``.
@@ -197,6 +198,19 @@ def _lookup(params: dict[str, dict[str, Any]], key: str, prefer: str,
     return '', None
 
 
+def _runner_scenario(bag: Path) -> str:
+    """The scenario of the run_experiment run that wrote ``bag`` (``DIR/bag``, its parameters
+    in ``DIR/params.yaml``), or ''. A run on a device records no node parameter naming the
+    scenario (sim_device's ``scenario`` is not running), and the N-DOF metrics need its slide
+    window."""
+    import yaml
+    try:
+        doc = yaml.safe_load((bag.parent / 'params.yaml').read_text())
+        return str(doc['sim_device']['ros__parameters']['scenario'])
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return ''
+
+
 def read_bag(path: Path, *, namespace: str | None = None) -> BagRun:
     """Read one bag (or split recording) into a :class:`BagRun`.
 
@@ -277,7 +291,7 @@ def _read_nd(path: Path, readers: Sequence[Reader], ns: str) -> NdBagRun:
         raise ParameterError(f'{path}: the recorded parameters lack joint_names, faces, '
                              'kinematics or sample_period of the N-DOF graph')
     _, scen = _lookup(params, 'scenario', 'sim_device', ns)
-    scenario = str(scen) if scen else path.name
+    scenario = str(scen or _runner_scenario(path) or path.name)
     known = NDOF_SCENARIOS.get(scenario)
     slide = known.slide if known else (0.0, 0.0)
     methods = [nd_method(str(v)) for n, k, v in history if n == node and k == 'method']

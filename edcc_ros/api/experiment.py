@@ -42,7 +42,7 @@ from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.core.validation import ParameterError
 from edcc_ros.runtime.graph import (default_parameters, HARDWARE_COMMAND_DELAY, load_graph,
                                     nd_scenario_parameters, scenario_parameters, use_hardware,
-                                    use_timed_commands, write_params_file)
+                                    use_nd_emulator, use_timed_commands, write_params_file)
 
 
 class Collector:
@@ -307,11 +307,14 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The parameters of every node of the run ``args`` describes (pure: no rclpy)."""
     params = default_parameters()
     if getattr(args, 'ndof', False):
-        # N joints: the simulated device with held commands (experiment_args.check_dof).
+        # N joints: the simulated or emulated device with held commands
+        # (experiment_args.check_dof).
         for node, values in nd_scenario_parameters(get_nd_scenario(args.scenario), args.method,
                                                    args.variant, args.mode,
                                                    args.duration).items():
             params.setdefault(node, {}).update(values)
+        if args.device == 'emulator':
+            use_nd_emulator(params, get_nd_scenario(args.scenario), str(args.out / 'device'))
         return _observers(args, params)
     scenario = get_scenario(args.scenario)
     for node, values in scenario_parameters(scenario, args.method, args.variant,

@@ -21,7 +21,7 @@ from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.cartesian import REGISTRY as CARTESIAN
 from edcc_ros.core.environments import REGISTRY
 from edcc_ros.core.multidof_graph import GRAPH_METHODS, KINEMATICS, nd_method
-from edcc_ros.core.multidof_scenarios import NDOF_SCENARIOS
+from edcc_ros.core.multidof_scenarios import EMULATED_ND_SCENARIOS, NDOF_SCENARIOS
 from edcc_ros.core.passivation import METHODS, PREDICTIONS, UNANSWERED, VARIANTS
 from edcc_ros.core.scenarios import PLANTS, SCENARIOS, SETPOINTS
 from edcc_ros.core.validation import ParameterError
@@ -231,7 +231,8 @@ def check(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def check_dof(args: argparse.Namespace) -> None:
-    """An N-DOF scenario runs the simulated device with held commands; ``edcc`` is then
+    """An N-DOF scenario runs the simulated device, or the emulated Cartesian device, with
+    held commands; ``edcc`` is then
     :data:`~edcc_ros.core.multidof_graph.DEFAULT_ND_EDCC` (``args.method`` says which). The
     N-DOF methods need an N-DOF scenario."""
     args.ndof = args.scenario in NDOF_SCENARIOS
@@ -241,12 +242,15 @@ def check_dof(args: argparse.Namespace) -> None:
                                 f'({", ".join(NDOF_SCENARIOS)}); {args.scenario} has one '
                                 f'joint: {", ".join(METHODS)}')
         return
-    if args.device != 'sim':
-        raise ArgumentError(f'--scenario {args.scenario}: the N-DOF scenarios run the simulated '
-                            f'device (--device sim), not --device {args.device}')
+    if args.device == 'serial' or (args.device == 'emulator'
+                                   and args.scenario not in EMULATED_ND_SCENARIOS):
+        raise ArgumentError(f'--scenario {args.scenario} --device {args.device}: an N-DOF '
+                            'scenario runs the simulated device (--device sim) or, with a '
+                            f'Cartesian device ({", ".join(EMULATED_ND_SCENARIOS)}), the '
+                            'emulator (--device emulator)')
     if args.command_delay:
         raise ArgumentError(f'--command-delay is 1-DOF only; {args.scenario} runs with the '
-                            'newest command by each deadline')
+                            'newest command by each deadline (held commands)')
     args.method = nd_method(args.method)
 
 

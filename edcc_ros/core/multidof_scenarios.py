@@ -31,6 +31,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from edcc_ros.core.device.conversion import conversion_for, JointConversion
 from edcc_ros.core.cartesian import CartesianEnvironment, make_cartesian_environment
 from edcc_ros.core.kinematics import (CartesianKinematics, PlanarArm2, solve_transpose, times,
                                       transpose_times)
@@ -390,6 +391,25 @@ def held_out_scenarios(count: int, seed: int = 0) -> list[NdScenario]:
 def get_nd_scenario(name: str) -> NdScenario:
     """Look an N-DOF scenario up by name, with a clear error if unknown."""
     return NDOF_SCENARIOS.lookup(name)
+
+
+#: N-DOF scenarios with a Cartesian device: one plant per axis, which the device emulator runs
+#: (the planar arm's hand acts through the whole arm's Jacobian, which per-axis loops lack).
+EMULATED_ND_SCENARIOS = tuple(name for name, s in NDOF_SCENARIOS.items()
+                              if s.device == 'cartesian')
+
+
+def device_conversions(scenario: NdScenario) -> list[JointConversion]:
+    """The encoder and amplifier of each axis of ``scenario``'s device, as the emulator
+    builds them and the driver must convert with: the axis's encoder resolution (1 um if it
+    has none) and effort limit (10 N if none), by
+    :func:`~edcc_ros.core.device.conversion.conversion_for`."""
+    out = []
+    for loop in scenario.make_device().loops:
+        resolution = loop.resolution if loop.resolution > 0 else 1e-6
+        max_effort = loop.max_effort if math.isfinite(loop.max_effort) else 10.0
+        out.append(conversion_for(resolution, max_effort))
+    return out
 
 
 @dataclass

@@ -23,7 +23,6 @@ from __future__ import annotations
 from array import array
 from dataclasses import dataclass
 import errno
-import math
 import os
 import select
 import threading
@@ -42,7 +41,8 @@ from edcc_ros.core.device.protocol import (check_axes, COMMAND, COMMAND_FULL_SCA
                                            SampleNFrame, samples_ahead, STATUS_ENABLED,
                                            STATUS_LATE, STATUS_LIMITED, STATUS_MISSED,
                                            STATUS_RX_ERROR, STATUS_WATCHDOG)
-from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS
+from edcc_ros.core.multidof_scenarios import (device_conversions, EMULATED_ND_SCENARIOS,
+                                              get_nd_scenario)
 from edcc_ros.core.plants import Plant
 from edcc_ros.core.scenarios import get_scenario
 
@@ -480,20 +480,12 @@ def nd_scenario_emulator(scenario: str, *, link: str | None = None, watchdog_ms:
         raise ValueError(f'N-DOF scenario {scenario!r} has a {sc.device} device; the emulator '
                          'runs Cartesian ones (' + ', '.join(EMULATED_ND_SCENARIOS) + ')')
     device = sc.make_device()
-    conversions = []
-    for loop in device.loops:
-        resolution = loop.resolution if loop.resolution > 0 else 1e-6
-        max_effort = loop.max_effort if math.isfinite(loop.max_effort) else 10.0
-        conversions.append(conversion_for(resolution, max_effort))
-    return DeviceEmulator([loop.plant for loop in device.loops], conversions, link,
+    return DeviceEmulator([loop.plant for loop in device.loops], device_conversions(sc), link,
                           watchdog_ms, hold=hold)
 
 
 #: Joint names of an emulated Cartesian device's axes.
 _AXIS_NAMES = ('x', 'y', 'z', 'a', 'b', 'c')
-#: N-DOF scenarios whose device the emulator runs.
-EMULATED_ND_SCENARIOS = tuple(name for name, s in NDOF_SCENARIOS.items()
-                              if s.device == 'cartesian')
 
 
 def driver_parameters(emulator: DeviceEmulator) -> dict[str, str]:

@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from edcc_ros.core.multidof_scenarios import NdScenario
+from edcc_ros.core.multidof_scenarios import device_conversions, NdScenario
 from edcc_ros.core.plants import encoder_resolution
 from edcc_ros.core.scenarios import Scenario
 
@@ -237,3 +237,28 @@ def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'di
         'joint_max_force': cap(jg.max_force), 'joint_max_damping': cap(jg.max_damping),
     }
     return {'sim_device': device, 'virtual_environment': env, 'passivation': pas}
+
+
+def use_nd_emulator(params: dict[str, dict[str, Any]], scenario: NdScenario, port: str) -> None:
+    """Point ``params`` (from :func:`nd_scenario_parameters`) at ``device_driver`` on ``port``,
+    talking to the emulated N-axis Cartesian device of ``scenario``
+    (:func:`~edcc_ros.drivers.emulator.nd_scenario_emulator`).
+
+    The driver gets the joints of the graph and each axis's conversion as the emulator builds
+    it, enables at connection, and holds commands (``command_delay`` 0): the N-DOF passivation
+    observes and answers one sample at a time and has no prediction across a delay, so a
+    command late for its interval leaves the previous one acting (which the next sample's
+    observation accounts for exactly, from the efforts the device reports).
+    """
+    sim = params['sim_device']
+    conversions = device_conversions(scenario)
+    driver: dict[str, Any] = {
+        'port': port, 'auto_enable': True, 'rate_hz': sim['rate_hz'],
+        'joint_names': list(sim['joint_names']), 'command_delay': 0,
+        'pulses_per_rev_per_joint': [c.pulses_per_rev for c in conversions],
+        'decoding_per_joint': [c.decoding for c in conversions],
+        'transmission_ratio_per_joint': [c.transmission_ratio for c in conversions],
+        'torque_constant_per_joint': [c.torque_constant for c in conversions],
+        'amplifier_scale_per_joint': [c.amplifier_scale for c in conversions],
+        'max_effort_per_joint': [c.max_effort for c in conversions]}
+    params.setdefault('device_driver', {}).update(driver)
