@@ -20,10 +20,10 @@ import sys
 import time
 from typing import Sequence
 
+from edcc_ros.core.multidof_scenarios import EMULATED_ND_SCENARIOS
 from edcc_ros.core.scenarios import SCENARIOS
-from edcc_ros.drivers.emulator import (driver_parameters, EMULATED_ND_SCENARIOS,
-                                       nd_scenario_emulator, save_record, scenario_emulator,
-                                       write_log)
+from edcc_ros.drivers.emulator import (driver_parameters, nd_scenario_emulator, save_record,
+                                       scenario_emulator, write_log)
 from edcc_ros.runtime.realtime import apply_realtime_priority
 from edcc_ros.runtime.stopflag import StopFlag
 
