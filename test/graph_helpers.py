@@ -73,6 +73,18 @@ class RosClient:
         self.context.try_shutdown()
 
 
+def analyze_nd_bag(bag: Path, out: Path, scenario: str = 'wall_3d_slide') -> dict:
+    """``scripts/analyze_bag BAG --out OUT`` on an N-DOF bag: it must exit 0, name the three
+    joints and draw the three N-DOF figures. Returns the metrics.json it wrote."""
+    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'analyze_bag'), str(bag),
+                           '--out', str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'joints x, y, z' in proc.stdout
+    for fig in ('path', 'energy', 'passivation'):
+        assert (out / f'{scenario}_{fig}.png').stat().st_size > 10_000
+    return json.loads((out / 'metrics.json').read_text())
+
+
 def start_node(module: str, log: Path, *params: str) -> subprocess.Popen:
     """Start a node module as its own process with ``-p name:=value`` parameters."""
     args = [sys.executable, '-m', module, '--ros-args']

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from graph_helpers import ROOT, run_experiment
+from graph_helpers import analyze_nd_bag, run_experiment
 
 #: wall_3d_slide's closed-loop samples: 2.6 s at 1 kHz.
 SAMPLES = 2600
@@ -50,14 +47,6 @@ def test_wall_3d_slide_on_the_emulator_records_a_bag_analyze_bag_draws(tmp_path:
     intended = np.concatenate([[0.0], np.cumsum(np.sum(force[:-1] * dq, axis=1))])
     assert intended.min() > -1e-4, intended.min()
 
-    out = tmp_path / 'figures'
-    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'analyze_bag'),
-                           str(run_dir / 'bag'), '--out', str(out)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert 'joints x, y, z' in proc.stdout
-    for fig in ('path', 'energy', 'passivation'):
-        assert (out / f'wall_3d_slide_{fig}.png').stat().st_size > 10_000
-    doc = json.loads((out / 'metrics.json').read_text())
+    doc = analyze_nd_bag(run_dir / 'bag', tmp_path / 'figures')
     assert doc['scenarios']['wall_3d_slide']['edcc_normal']['min_energy_j'] == pytest.approx(
         metrics['min_energy_j'], abs=1e-12)

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -14,7 +12,7 @@ import pytest
 from edcc_ros.analysis.multidof import nd_metrics
 from edcc_ros.core.multidof_scenarios import get_nd_scenario, simulate_nd
 
-from graph_helpers import ROOT, run_experiment
+from graph_helpers import analyze_nd_bag, run_experiment
 
 #: Per-sample arrays of record.npz compared with the offline run (``applied`` without its
 #: last sample, which has no successor to report it: the record takes the command).
@@ -95,15 +93,7 @@ def test_analyze_bag_draws_the_nd_figures_and_metrics(tmp_path: Path) -> None:
     run_dir = tmp_path / 'run'
     metrics = run_experiment(run_dir, '--scenario', 'wall_3d_slide', '--method', 'tdpa',
                              '--duration', '1.2')
-    out = tmp_path / 'analysis'
-    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'analyze_bag'),
-                           str(run_dir / 'bag'), '--out', str(out)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert 'joints x, y, z' in proc.stdout
-    for fig in ('path', 'energy', 'passivation'):
-        assert (out / f'wall_3d_slide_{fig}.png').stat().st_size > 10_000
-    doc = json.loads((out / 'metrics.json').read_text())
+    doc = analyze_nd_bag(run_dir / 'bag', tmp_path / 'analysis')
     from_bag = doc['scenarios']['wall_3d_slide']['tdpa']
     for key in ('min_energy_j', 'peak_passivation_force_n', 'tangential_braking_work_j',
                 'steps'):
