@@ -157,6 +157,19 @@ def parameter_value(v: Any) -> Any:
     return value
 
 
+def apply_parameter_event(msg: Any, params: dict[str, dict[str, Any]],
+                          history: list[tuple[str, str, Any]]) -> None:
+    """Fold one rcl_interfaces/msg/ParameterEvent into ``params`` (node -> name -> value) and
+    append each new or changed value to ``history`` as (node, name, value), in bag order."""
+    node = params.setdefault(msg.node, {})
+    for p in list(msg.new_parameters) + list(msg.changed_parameters):
+        value = parameter_value(p.value)
+        node[p.name] = value
+        history.append((msg.node, p.name, value))
+    for p in msg.deleted_parameters:
+        node.pop(p.name, None)
+
+
 def _stamp(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
@@ -276,11 +289,7 @@ def _read_nd(path: Path, readers: Sequence[Reader], ns: str) -> NdBagRun:
             for st in msg.status:
                 timing = {kv.key: kv.value for kv in st.values}
         else:
-            values = params.setdefault(msg.node, {})
-            for p in list(msg.new_parameters) + list(msg.changed_parameters):
-                value = parameter_value(p.value)
-                values[p.name] = value
-                history.append((msg.node, p.name, value))
+            apply_parameter_event(msg, params, history)
     node, joints = _lookup(params, 'joint_names', 'passivation', ns)
     _, faces = _lookup(params, 'faces', 'passivation', ns)
     _, kind = _lookup(params, 'kinematics', 'virtual_environment', ns)
@@ -347,13 +356,7 @@ def _read(path: Path, readers: Sequence[Reader], namespace: str | None) -> BagRu
             if math.isnan(surface) and len(msg.position):
                 surface = float(msg.position[0])
         else:
-            node = params.setdefault(msg.node, {})
-            for p in list(msg.new_parameters) + list(msg.changed_parameters):
-                value = parameter_value(p.value)
-                node[p.name] = value
-                history.append((msg.node, p.name, value))
-            for p in msg.deleted_parameters:
-                node.pop(p.name, None)
+            apply_parameter_event(msg, params, history)
     record = build_record(joint_states, states)
     record.parameters = params
     if record.steps == 0:
