@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from edcc_ros.core.validation import ParameterError
 # Re-exported: the nodes' run() and the tools use them from here.
+from edcc_ros.core.multidof_graph import KINEMATICS
 from edcc_ros.runtime.realtime import (  # noqa: F401
     apply_process_priority as apply_process_priority,
     apply_realtime_priority as apply_realtime_priority,
@@ -340,6 +341,15 @@ class GraphNode(Node):
         super().__init__(node_name, **kwargs)
         _LIVE.append(self)
         self._params = ParameterHelper(self, self._validate, self._apply)
+
+    def _declare_follower(self, role: str) -> None:
+        """What the nodes that answer the device's samples both declare: the timing mode, the
+        one joint's name, and the kinematics that give N joints."""
+        d = self._params.declare
+        d('mode', 'lockstep', 'timing mode (selects QoS)', read_only=True, choices=MODES)
+        d('joint_name', 'joint', f'one joint: the joint to {role}', read_only=True)
+        d('kinematics', '', "the device's kinematics with N joints (cartesian | planar_arm); "
+          "'' for one joint", read_only=True, choices=('',) + KINEMATICS)
 
     def get_logger(self) -> RcutilsLogger:
         # Typed here, once: rclpy leaves Node.get_logger unannotated.

@@ -32,13 +32,13 @@ from std_srvs.srv import Trigger
 
 from edcc_ros.analysis.records import STATE_FIELDS
 from edcc_ros.core.multidof import NDOF_METHODS, NdGuards, PREDICTIONS as ND_PREDICTIONS
-from edcc_ros.core.multidof_graph import (contact_width, GRAPH_METHODS, KINEMATICS,
-                                          nd_state_fields, NdPassivationStage)
+from edcc_ros.core.multidof_graph import (contact_width, GRAPH_METHODS, nd_state_fields,
+                                          NdPassivationStage)
 from edcc_ros.core.passivation import (Guards, METHODS, Passivator, PREDICTIONS, UNANSWERED,
                                        VARIANTS)
 from edcc_ros.core.validation import non_negative, ParameterError
-from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, MODES, observer_qos,
-                                   run, SampleIntake, sample_qos, stamp_ns, Throttle,
+from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, observer_qos, run,
+                                   SampleIntake, sample_qos, stamp_ns, Throttle,
                                    unlimited_if_zero, user_values)
 
 #: Unmatched messages kept while waiting for their partner; older ones are discarded.
@@ -50,14 +50,10 @@ class PassivationNode(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('passivation', **kwargs)
+        self._declare_follower('control')
         d = self._params.declare
-        d('mode', 'lockstep', 'timing mode (selects QoS)', read_only=True, choices=MODES)
-        d('joint_name', 'joint', 'joint to control', read_only=True)
         d('sample_period', 0.001, 'control sample period dt [s]', read_only=True,
           low=1e-6, high=1.0)
-        d('kinematics', '', "the device's kinematics with N joints (cartesian | planar_arm; "
-          "only selects the N-joint messages here); '' for one joint", read_only=True,
-          choices=('',) + KINEMATICS)
         d('joint_names', ['x', 'y', 'z'], 'N joints: the joints to control, in order',
           read_only=True)
         d('faces', 1, "N joints: contact faces of the environment (its 'faces')",

@@ -26,11 +26,10 @@ from sensor_msgs.msg import JointState
 from edcc_ros.core.cartesian import (CartesianEnvironment, make_cartesian_environment,
                                      REGISTRY as CARTESIAN)
 from edcc_ros.core.environments import make_environment, REGISTRY
-from edcc_ros.core.multidof_graph import (joint_reference, KINEMATICS, make_kinematics,
-                                          NdEnvironmentStage)
+from edcc_ros.core.multidof_graph import joint_reference, make_kinematics, NdEnvironmentStage
 from edcc_ros.core.validation import ParameterError
-from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, MODES, run,
-                                   SampleIntake, sample_qos)
+from edcc_ros.nodes.common import (copy_stamp, GraphNode, joint_message, run, SampleIntake,
+                                   sample_qos)
 
 
 class VirtualEnvironment(GraphNode):
@@ -38,11 +37,8 @@ class VirtualEnvironment(GraphNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('virtual_environment', **kwargs)
+        self._declare_follower('answer')
         d = self._params.declare
-        d('mode', 'lockstep', 'timing mode (selects QoS)', read_only=True, choices=MODES)
-        d('joint_name', 'joint', 'joint to answer', read_only=True)
-        d('kinematics', '', "the device's kinematics with N joints (cartesian | planar_arm); "
-          "'' for one joint", read_only=True, choices=('',) + KINEMATICS)
         d('joint_names', ['x', 'y', 'z'], 'N joints: the joints to answer, in order',
           read_only=True)
         d('link_lengths', [0.2, 0.2], 'planar_arm: link lengths l1, l2 [m]', read_only=True)
