@@ -27,7 +27,7 @@ import math
 from typing import Sequence
 
 from edcc_ros.core.cartesian import CartesianEnvironment
-from edcc_ros.core.device.loop import LOCKSTEP, NEWEST
+from edcc_ros.core.device.loop import LOCKSTEP, NEWEST, NewestCommand
 from edcc_ros.core.kinematics import (CartesianKinematics, Kinematics, PlanarArm2, times,
                                       transpose_times)
 from edcc_ros.core.multidof import (MultiDofPassivator, NDOF_METHODS, NDOF_REGISTRY, NdGuards,
@@ -292,7 +292,7 @@ class NdPassivationStage:
         return active.force
 
 
-class NdDeviceLoop:
+class NdDeviceLoop(NewestCommand[list[float]]):
     """A :class:`MultiDofDevice` on the sample clock of ``sim_device``, N joints per command.
 
     The node drives it as it drives a 1-DOF :class:`~edcc_ros.core.device.loop.DeviceLoop`:
@@ -355,31 +355,17 @@ class NdDeviceLoop:
             self.received += 1
             self.bad += 1
             return False
-        self.received += 1
-        if self.timing == LOCKSTEP and (sample != self.index or (
-                self._newest_sample == sample and not self._newest_used)):
-            return False        # an answer to a resent sample: already applied or waiting
-        if not self._newest_used:
-            self.superseded += 1
+        if not self._keep_newest(sample):
+            return False
         newest = self._newest
         for j in range(self.joints):
             newest[j] = efforts[j]
-        self._newest_sample = sample
-        self._has_newest = True
-        self._newest_used = False
         return True
 
     def step(self) -> list[float]:
         """The interval of sample ``index`` is over: apply the newest command (zero before
         any), integrate; returns the applied efforts."""
-        if self._has_newest:
-            u = self._newest
-            self._newest_used = True
-            if self._newest_sample != self.index:
-                self.late += 1
-        else:
-            u = self._zero
-            self.unanswered += 1
+        u = self._take_newest(self._zero)
         applied = self.device.write(u)
         self.steps += 1
         return applied

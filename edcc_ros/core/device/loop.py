@@ -46,7 +46,7 @@ of slots.
 from __future__ import annotations
 
 import math
-from typing import Callable, TYPE_CHECKING
+from typing import Callable, Generic, TYPE_CHECKING, TypeVar
 
 from edcc_ros.core.device.protocol import TIMED_WINDOW
 from edcc_ros.core.filters import VelocityEstimator
@@ -79,7 +79,51 @@ def saturate(effort: float, limit: float) -> float:
     return effort
 
 
-class DeviceLoop:
+_C = TypeVar('_C')
+
+
+class NewestCommand(Generic[_C]):
+    """A device that applies the newest command it holds: which sample it answered, whether
+    it was used yet, and the counts of late, superseded and missing ones (one joint or N)."""
+
+    index: int
+    timing: str
+    received: int
+    late: int
+    superseded: int
+    unanswered: int
+    _newest: _C
+    _newest_sample: int
+    _has_newest: bool
+    _newest_used: bool
+
+    def _take_newest(self, zero: _C) -> _C:
+        """The command over the interval that ends now: the newest (late if it answered an
+        earlier sample), or ``zero`` before any."""
+        if self._has_newest:
+            self._newest_used = True
+            if self._newest_sample != self.index:
+                self.late += 1
+            return self._newest
+        self.unanswered += 1
+        return zero
+
+    def _keep_newest(self, sample: int) -> bool:
+        """Whether an answer to ``sample`` becomes the newest command (the caller then
+        stores its value)."""
+        self.received += 1
+        if self.timing == LOCKSTEP and (sample != self.index or (
+                self._newest_sample == sample and not self._newest_used)):
+            return False        # an answer to a resent sample: already applied or waiting
+        if not self._newest_used:
+            self.superseded += 1
+        self._newest_sample = sample
+        self._has_newest = True
+        self._newest_used = False
+        return True
+
+
+class DeviceLoop(NewestCommand[float]):
     """A plant behind an encoder and a saturating actuator, on a sample clock with commands.
 
     The velocity is the backward difference of encoder positions, exactly what the real
@@ -208,14 +252,8 @@ class DeviceLoop:
         """
         if self.timing == TIMED:
             u = self._due
-        elif self._has_newest:
-            u = self._newest
-            self._newest_used = True
-            if self._newest_sample != self.index:
-                self.late += 1
         else:
-            u = 0.0
-            self.unanswered += 1
+            u = self._take_newest(0.0)
         if not self.enabled:
             u = 0.0
         applied = saturate(u, self.max_effort)
@@ -250,16 +288,9 @@ class DeviceLoop:
                 self.late += 1
                 return False
             return self.timed(value, j + self.command_delay)
-        self.received += 1
-        if self.timing == LOCKSTEP and (j != self.index or (
-                self._newest_sample == j and not self._newest_used)):
-            return False        # an answer to a resent sample: already applied or waiting
-        if not self._newest_used:
-            self.superseded += 1
+        if not self._keep_newest(j):
+            return False
         self._newest = value
-        self._newest_sample = j
-        self._has_newest = True
-        self._newest_used = False
         return True
 
     def timed(self, value: float, apply_at: int) -> bool:
