@@ -100,10 +100,17 @@ class RelayEnvironment(GraphNode):
 
 
 class RelayPassivation(GraphNode):
-    """Named ``passivation`` so that its ``~/state`` is the topic the collector watches."""
+    """Named ``passivation`` so that its ``~/state`` is the topic the collector watches.
 
-    def __init__(self, **kwargs: Any) -> None:
+    Like the real node with ``wait_for_subscribers``, it answers only once ``~/state`` has its
+    observer matched (the device re-sends meanwhile): the device waits for the collector on
+    ``joint_states``, but that says nothing of ``passivation/state``, which matches on its own,
+    and a short ring could otherwise finish before the collector sees it.
+    """
+
+    def __init__(self, observers: int = 1, **kwargs: Any) -> None:
         super().__init__('passivation', **kwargs)
+        self._wait_for = observers
         self._cmd_pub = self.create_publisher(JointState, 'effort_command', QOS)
         self._state_pub = self.create_publisher(JointState, '~/state', QOS)
         self.create_subscription(JointState, 'joint_states', self._on_js, QOS)
@@ -122,6 +129,10 @@ class RelayPassivation(GraphNode):
 
     def _arrive(self, msg: JointState, mine: dict[int, JointState],
                 other: dict[int, JointState]) -> None:
+        if self._wait_for:
+            if self._state_pub.get_subscription_count() < self._wait_for:
+                return
+            self._wait_for = 0
         ns = stamp_ns(msg.header.stamp)
         if ns == self._last:
             self._cmd_pub.publish(self._cmd)
