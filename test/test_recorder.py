@@ -173,3 +173,38 @@ def test_duration_ends_the_run_with_a_complete_bag(tmp_path: Path) -> None:
     _, params, info = bag_contents(tmp_path / 'short')
     assert info['message_count'] == info['messages'] >= 1
     assert params[RECORDER]['duration'] == 1.0
+
+
+def test_a_split_waits_for_the_parameters_of_every_node_found(tmp_path: Path) -> None:
+    """A part is not closed while a node's parameter query is open: the part may hold that
+    node's samples, and the answer goes into the open part (CI once saw a part without the
+    graph's parameters when the first query was lost and retried after the split)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from edcc_ros.nodes.recorder import _Snapshot, Recorder
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        rec = Recorder(context=ctx, parameter_overrides=[
+            Parameter('output_dir', value=str(tmp_path)), Parameter('bag_name', value='w'),
+            Parameter('max_bag_duration', value=0.01)])
+        try:
+            pending = _Snapshot('/some/node', time.monotonic() + 60.0)
+            rec._snapshots = {'/some/node': pending}
+            rec._opened -= 1.0                      # the part is long past its duration
+            rec._flush()
+            assert rec._bag_path().name == 'w_0'    # still the first part
+            pending.done = True
+            rec._flush()
+            assert rec._bag_path().name == 'w_1'    # answered: the split happens
+            failed = _Snapshot('/mute/node', time.monotonic())
+            failed.failed = True                    # a node that never answers does not block
+            rec._snapshots['/mute/node'] = failed
+            rec._opened -= 1.0
+            rec._flush()
+            assert rec._bag_path().name == 'w_2'
+        finally:
+            rec.close()
+            rec.destroy_node()
+    finally:
+        ctx.try_shutdown()
