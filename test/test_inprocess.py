@@ -164,6 +164,21 @@ def joint_state_stamps(bag):
     return stamps
 
 
+def bag_diagnosis(out):
+    """What to look at when samples are missing from the bag of the run in ``out``: per
+    topic, the QoS the recorder took and the stamps it has, and the recorder's log."""
+    lines = []
+    with Reader(out / 'bag') as reader:
+        for conn in reader.connections:
+            offered = [q.reliability.name for q in conn.ext.offered_qos_profiles]
+            lines.append(f'{conn.topic}: {conn.msgcount} messages, offered {offered}')
+    for topic, s in joint_state_stamps(out / 'bag').items():
+        gaps = [(a, b) for a, b in zip(s, s[1:]) if b - a != 1_000_000]
+        lines.append(f'{topic}: first {s[:3]}, last {s[-1:]}, gaps {gaps[:5]}')
+    lines.append((out / 'recorder.log').read_text())
+    return '\n'.join(lines)
+
+
 @pytest.mark.parametrize('method', ['edcc', 'tdpa', 'none'])
 def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_everything(
         tmp_path, method):
@@ -184,7 +199,8 @@ def test_composed_lockstep_on_the_transport_equals_the_core_and_the_bag_has_ever
 def test_grouped_lockstep_on_the_transport_equals_the_core(tmp_path, method):
     metrics = run_experiment(tmp_path, '--scenario', 'wall_18k', '--method', method,
                              '--group', LOOP)
-    assert metrics['record_source'] == 'bag' and metrics['lost_samples'] == 0
+    assert metrics['record_source'] == 'bag'
+    assert metrics['lost_samples'] == 0, bag_diagnosis(tmp_path)
     assert_matches_core(tmp_path, metrics, 'wall_18k', method)
 
 
