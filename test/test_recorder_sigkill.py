@@ -23,8 +23,10 @@ from edcc_ros.tools.recover_bag import recover
 
 FLUSH_PERIOD = 0.2   # [s]
 RATE = 1000          # [Hz]
-#: Delivery to the recorder may trail delivery to this test by this much [s].
-LAG = 0.1
+#: Delivery to the recorder may trail delivery to this test by this much [s]: a full suite on
+#: two cores once measured 421 samples missing against a 0.1 s allowance (300), with the
+#: strict check below (nothing flushed is lost) passing in the same run.
+LAG = 0.3
 
 
 def kill_recorder(rec: subprocess.Popen[str], graph: subprocess.Popen[str]) -> None:
