@@ -2,18 +2,22 @@
 
 Targets: EDCC and TDPA keep every scenario passive (E >= -1e-4 J) and bounded where ``none``
 is not; sliding along a stiff wall, EDCC's passivation does at most 10 % of TDPA's tangential
-braking work, with a lower peak force. docs/multidof.md states what "where none diverges"
-means as measured: a bounded limit cycle that generates energy without bound.
+braking work, with a lower peak force. At the scenarios' settings ``none`` is a bounded limit
+cycle that generates energy without bound; at the stiff settings (``stiff_settings``: no
+actuator limit, the hand's damper down to what the hand model needs to be passive by itself)
+it diverges, and TDPA and EDCC-normal stay passive and bounded (docs/multidof.md).
 """
 
 from dataclasses import replace
+import math
 
 import numpy as np
 import pytest
 
 from edcc_ros.analysis.multidof import nd_metrics
 from edcc_ros.core.multidof_scenarios import (get_nd_scenario, held_out_scenarios,
-                                              NDOF_SCENARIOS, simulate_nd)
+                                              least_passive_hand_damping, NDOF_SCENARIOS,
+                                              simulate_nd, stiff_settings)
 
 METHODS = ('none', 'tdpa', 'edcc_axis', 'edcc_normal')
 
@@ -160,3 +164,84 @@ def test_without_the_hands_damper_none_diverges_and_the_passivated_slide_stays_b
     for method in ('tdpa', 'edcc_normal'):
         assert m[method]['min_energy_j'] >= -1e-4
         assert m[method]['max_depth_m'] < 5e-3
+
+
+@pytest.fixture(scope='module')
+def stiff_metrics():
+    return {name: {m: nd_metrics(simulate_nd(stiff_settings(sc), m))
+                   for m in ('none', 'tdpa', 'edcc_normal')}
+            for name, sc in NDOF_SCENARIOS.items()}
+
+
+def test_the_stiff_settings_remove_the_actuator_limit_and_the_hands_damper():
+    arm = get_nd_scenario('planar_arm_wall')
+    stiff = stiff_settings(arm)
+    # The arm's hand is sampled and held: K_h dt / 2 = 500 N/m * 1 ms / 2.
+    assert least_passive_hand_damping(arm) == pytest.approx(0.25)
+    assert stiff.hand_damping == pytest.approx(0.25)
+    assert stiff.device_params['max_effort'] == math.inf
+    assert stiff.guards.max_force == math.inf and stiff.joint_guards.max_force == math.inf
+    assert stiff.joint_guards.velocity_threshold == arm.joint_guards.velocity_threshold
+    assert stiff.environment_params == arm.environment_params and stiff.path == arm.path
+    wall = stiff_settings(get_nd_scenario('wall_3d_slide'))
+    assert wall.hand_damping == 0.0 and wall.joint_guards is None
+
+
+def test_the_arms_sampled_hand_alone_is_active_below_its_least_passive_damping():
+    """Why the stiff settings keep K_h dt / 2 of hand damping on the arm: with the wall
+    removed and no controller, the arm's undamped hand (a 500 N/m spring sampled and held
+    through J(q)^T) pumps the joints up by itself; at K_h dt / 2 it does not."""
+    base = get_nd_scenario('planar_arm_wall')
+    base = replace(base, environment_params={**base.environment_params, 'stiffness': 0.0})
+    inertia = np.array(base.inertia())
+
+    def late_kinetic_energy(hand_damping):
+        tr = simulate_nd(replace(base, hand_damping=hand_damping), 'none')
+        assert tr.energy.max() == 0.0 and tr.energy.min() == 0.0
+        # Over the final hold (the set-point still since 2.4 s).
+        return float((0.5 * inertia * tr.qd[-200:] ** 2).sum(axis=1).max())
+
+    assert late_kinetic_energy(0.0) > 1.0
+    assert late_kinetic_energy(least_passive_hand_damping(base)) < 0.02
+
+
+@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
+def test_at_the_stiff_settings_none_diverges(stiff_metrics, name):
+    """Divergence as the 1-DOF scenarios define it: the run is stopped because the tool left
+    ``divergence_limit`` (0.5 m around its start), while the contact is still pressed."""
+    m = stiff_metrics[name]['none']
+    sc = get_nd_scenario(name)
+    assert m['diverged']
+    assert m['steps'] < sc.steps
+    assert m['steps'] * sc.dt < sc.path[-1].t0
+    assert m['min_energy_j'] < -10.0
+
+
+@pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
+@pytest.mark.parametrize('method', ['tdpa', 'edcc_normal'])
+def test_at_the_stiff_settings_tdpa_and_edcc_normal_stay_passive_and_bounded(
+        stiff_metrics, name, method):
+    m = stiff_metrics[name][method]
+    assert not m['diverged']
+    assert m['steps'] == get_nd_scenario(name).steps
+    assert m['min_energy_j'] >= -1e-4
+    assert m['energy_below_tolerance_samples'] == 0
+    assert m['max_depth_m'] < 5e-3
+    assert m['generated_power_w'] < 0.01
+
+
+@pytest.mark.parametrize('method', ['tdpa', 'edcc_normal'])
+def test_the_arms_undamped_hand_drives_it_past_its_actuators_where_the_force_caps_cost_passivity(
+        method):
+    """docs/multidof.md, "The arm without the hand's damper": the undamped hand drives the
+    arm into the wall beyond its 20 N·m actuators. The caps on |f_d|, set at the actuators'
+    limits, then cut the corrections that would cancel a joint's returning force, and the
+    passivity is lost by joules; without the caps it is kept to within 2e-4 J."""
+    sc = replace(get_nd_scenario('planar_arm_wall'), hand_damping=0.0)
+    capped = nd_metrics(simulate_nd(sc, method))
+    guards = sc.guards if method == 'edcc_normal' else sc.joint_guards
+    uncapped = nd_metrics(simulate_nd(sc, method, guards=replace(guards, max_force=math.inf)))
+    assert capped['min_energy_j'] < -1.0
+    assert capped['force_guard_count'] > 0 and capped['saturation_count'] > 0
+    assert uncapped['force_guard_count'] == 0 and uncapped['saturation_count'] > 0
+    assert uncapped['min_energy_j'] > -2e-4

@@ -49,3 +49,32 @@ def test_refuses_bad_held_out_and_hand_damping(tmp_path, capsys):
             main(['--out', str(tmp_path), '--no-figures'] + argv)
         assert exc.value.code == 2
         assert message in capsys.readouterr().err
+
+
+def test_stiff_runs_are_marked_and_none_diverges(tmp_path, capsys):
+    assert main(['--out', str(tmp_path), '--no-figures', '--stiff', '--scenario', 'corner_3d',
+                 '--method', 'none', '--method', 'edcc_normal']) == 0
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert doc['settings'] == 'stiff'
+    runs = doc['scenarios']['corner_3d']
+    assert runs['none']['diverged'] and not runs['edcc_normal']['diverged']
+    assert runs['edcc_normal']['min_energy_j'] >= -1e-4
+    assert '| none | 1 | 0 |' in capsys.readouterr().out
+    assert main(['--out', str(tmp_path), '--no-figures', '--scenario', 'corner_3d',
+                 '--method', 'none']) == 0
+    assert 'settings' not in json.loads((tmp_path / 'metrics.json').read_text())
+
+
+def test_the_joint_force_cap_override_reaches_the_arms_joint_guards(tmp_path, capsys):
+    argv = ['--out', str(tmp_path), '--no-figures', '--scenario', 'planar_arm_wall',
+            '--method', 'tdpa', '--hand-damping', '0']
+    assert main(argv) == 0
+    capped = json.loads((tmp_path / 'metrics.json').read_text())['scenarios']
+    assert main(argv + ['--joint-max-force', 'inf']) == 0
+    uncapped = json.loads((tmp_path / 'metrics.json').read_text())['scenarios']
+    assert capped['planar_arm_wall']['tdpa']['force_guard_count'] > 0
+    assert uncapped['planar_arm_wall']['tdpa']['force_guard_count'] == 0
+    with pytest.raises(SystemExit) as exc:
+        main(argv + ['--joint-max-force', '0'])
+    assert exc.value.code == 2
+    assert '--joint-max-force must be > 0' in capsys.readouterr().err

@@ -15,15 +15,17 @@ The closed loop :func:`simulate_nd` runs the 1-DOF loop's one-sample order
 3. the passivation observes E[k] with the joint forces applied over [k-1, k] and returns f[k];
 4. the device applies ``tau[k] = -f[k]`` (saturated per joint) and advances one sample.
 
-The stiff settings are the paper's (docs/conventions.md, Section III set-up): 1 kHz, an
+The scenarios' settings are the paper's (docs/conventions.md, Section III set-up): 1 kHz, an
 18 kN/m wall, a 0.1 kg device (plus 0.1 kg of hand); the hand damps 2 N·s/m, far less than the
 ``K dt / 2 = 9 N·s/m`` a sampled 18 kN/m spring needs to stay passive, so without passivation
-the pressed contact is unstable.
+the pressed contact is unstable. The actuators' limits (100 N, 20 N·m) and the hand's damper
+bound that instability to a limit cycle; :func:`stiff_settings` removes both, so that without
+passivation it diverges (docs/multidof.md, "The stiff settings").
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import random
 from typing import Mapping, Sequence
@@ -386,6 +388,33 @@ def held_out_scenarios(count: int, seed: int = 0) -> list[NdScenario]:
             'cartesian', _CART, kind, env, (0.0, 0.0, 0.0), path, (times[2], times[3]),
             times[5] + 0.2, guards=_GUARDS, prediction='model'))
     return out
+
+
+def least_passive_hand_damping(scenario: NdScenario) -> float:
+    """The least hand damping [N·s/m] with which ``scenario``'s hand model is passive by
+    itself: 0 on the Cartesian device, whose hand is part of each axis's exactly integrated
+    linear plant; on the planar arm, whose hand force is sampled at the start of each sample
+    and held over it through ``J(q)^T``, a sampled spring's ``K_h dt / 2`` (Colgate): below it
+    the arm's hand alone pumps the joints up, with no wall at all (docs/multidof.md)."""
+    if scenario.device == 'planar_arm':
+        return scenario.hand_stiffness * scenario.dt / 2.0
+    return 0.0
+
+
+def stiff_settings(scenario: NdScenario) -> NdScenario:
+    """``scenario`` at the stiff settings (docs/multidof.md, "The stiff settings"): the same
+    wall, path and guards, but actuators without a limit (as the paper's Section III
+    simulation, and the 1-DOF ``wall_18k``) and the hand's damper down to
+    :func:`least_passive_hand_damping`. The passivation's force caps, which stand for the
+    actuators' limit, go with it. Nothing then bounds the sampled wall's instability: without
+    passivation the tool leaves ``divergence_limit``."""
+    def uncapped(g: NdGuards) -> NdGuards:
+        return replace(g, max_force=math.inf)
+    return replace(scenario, hand_damping=least_passive_hand_damping(scenario),
+                   device_params={**scenario.device_params, 'max_effort': math.inf},
+                   guards=uncapped(scenario.guards),
+                   joint_guards=(None if scenario.joint_guards is None
+                                 else uncapped(scenario.joint_guards)))
 
 
 def get_nd_scenario(name: str) -> NdScenario:

@@ -12,12 +12,16 @@ method (``none``, ``tdpa``, ``edcc_axis``, ``edcc_normal``) it writes into ``--o
 
 Usage: ``reproduce_multidof --out DIR [--scenario NAME ...] [--method NAME ...]
 [--no-figures] [--max-damping B] [--max-force F] [--velocity-threshold V] [--stiffness K]
-[--prediction velocity|model] [--hand-damping B] [--held-out COUNT [--seed S]]``
+[--prediction velocity|model] [--hand-damping B] [--joint-max-force T] [--stiff]
+[--held-out COUNT [--seed S]]``
 
 It prints the table of docs/multidof.md and a summary per method (passive runs, worst
 minimum energy, braking work against TDPA's). ``--held-out`` runs seeded random planes and
 corners instead of the four scenarios: the check of the constants on runs they were not
-chosen on.
+chosen on. ``--stiff`` runs the scenarios at the stiff settings
+(:func:`~edcc_ros.core.multidof_scenarios.stiff_settings`: no actuator limit, the hand's
+damper down to what the hand model needs to be passive by itself), where ``none`` diverges;
+``metrics.json`` then says ``"settings": "stiff"``. The other overrides apply on top.
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ from edcc_ros.api.multidof import write_nd_figures
 from edcc_ros.api.plotting import format_value
 from edcc_ros.core.multidof import nd_method_names, PREDICTIONS
 from edcc_ros.core.multidof_scenarios import (get_nd_scenario, held_out_scenarios,
-                                              NDOF_SCENARIOS, NdScenario, simulate_nd)
+                                              NDOF_SCENARIOS, NdScenario, simulate_nd,
+                                              stiff_settings)
 
 COLUMNS = (('min_energy_j', 'min E [J]'), ('energy_below_tolerance_samples', 'E<-1e-4'),
            ('peak_passivation_force_n', 'peak norm F_d [N]'),
@@ -78,9 +83,11 @@ def summary(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
 
 def configure(sc: NdScenario, max_damping: float | None = None,
               stiffness: float | None = None, velocity_threshold: float | None = None,
-              hand_damping: float | None = None,
-              max_force: float | None = None) -> NdScenario:
+              hand_damping: float | None = None, max_force: float | None = None,
+              joint_max_force: float | None = None) -> NdScenario:
     """``sc`` with the command line's overrides (None keeps the scenario's value)."""
+    if joint_max_force is not None and sc.joint_guards is not None:
+        sc = replace(sc, joint_guards=replace(sc.joint_guards, max_force=joint_max_force))
     guards = sc.guards
     if max_force is not None:
         guards = replace(guards, max_force=max_force)
@@ -101,23 +108,29 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         stiffness: float | None = None,
         velocity_threshold: float | None = None, prediction: str | None = None,
         hand_damping: float | None = None, held_out: int = 0,
-        seed: int = 0, max_force: float | None = None) -> dict[str, Any]:
+        seed: int = 0, max_force: float | None = None, stiff: bool = False,
+        joint_max_force: float | None = None) -> dict[str, Any]:
     """Run ``scenarios`` (or, with ``held_out`` > 0, that many held-out scenarios drawn
-    with ``seed`` instead) with ``methods``; write figures and metrics.json into ``out``."""
+    with ``seed`` instead) with ``methods``, at the stiff settings if ``stiff``; write
+    figures and metrics.json into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     chosen = (held_out_scenarios(held_out, seed) if held_out
               else [get_nd_scenario(name) for name in scenarios])
+    if stiff:
+        chosen = [stiff_settings(sc) for sc in chosen]
     metrics: dict[str, dict[str, dict[str, Any]]] = {}
     for i, base in enumerate(chosen):
         name = base.name
         print(f'[{i + 1}/{len(chosen)}] {name}', file=sys.stderr, flush=True)
         sc = configure(base, max_damping, stiffness, velocity_threshold, hand_damping,
-                       max_force)
+                       max_force, joint_max_force)
         runs = {m: simulate_nd(sc, m, prediction=prediction) for m in methods}
         metrics[name] = {m: nd_metrics(tr) for m, tr in runs.items()}
         if figures:
             write_nd_figures(out, name, runs)
-    doc = {'scenarios': metrics}
+    doc: dict[str, Any] = {'scenarios': metrics}
+    if stiff:
+        doc['settings'] = 'stiff'
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2, sort_keys=True) + '\n')
     return doc
 
@@ -146,12 +159,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                     'controller before the model prediction)')
     ap.add_argument('--hand-damping', type=float, default=None, metavar='N*s/m',
                     help="override every scenario's hand damper (>= 0, finite)")
+    ap.add_argument('--joint-max-force', type=float, default=None, metavar='N*m',
+                    help="override the joint-space force cap of the arm's tdpa and edcc_axis "
+                    '(> 0; inf for none)')
+    ap.add_argument('--stiff', action='store_true',
+                    help='run at the stiff settings: no actuator limit and the least hand '
+                    'damping with which the hand model is passive (docs/multidof.md)')
     ap.add_argument('--held-out', type=int, default=0, metavar='COUNT',
                     help='instead of the scenarios, COUNT held-out planes and corners with '
                     'seeded random normals, stiffnesses and slide speeds (1..10000)')
     ap.add_argument('--seed', type=int, default=0, help='seed of --held-out')
     args = ap.parse_args(argv)
-    for flag, value in (('--max-damping', args.max_damping), ('--max-force', args.max_force)):
+    for flag, value in (('--max-damping', args.max_damping), ('--max-force', args.max_force),
+                        ('--joint-max-force', args.joint_max_force)):
         if value is not None and not value > 0.0:
             ap.error(f'{flag} must be > 0, got {value!r}')
     if args.velocity_threshold is not None and not 0.0 <= args.velocity_threshold < float('inf'):
@@ -167,7 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               max_damping=args.max_damping, stiffness=args.stiffness,
               velocity_threshold=args.velocity_threshold, prediction=args.prediction,
               hand_damping=args.hand_damping, held_out=args.held_out, seed=args.seed,
-              max_force=args.max_force)
+              max_force=args.max_force, stiff=args.stiff,
+              joint_max_force=args.joint_max_force)
     print(table(doc['scenarios']))
     print()
     print(summary(doc['scenarios']))
