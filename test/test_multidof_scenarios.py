@@ -4,8 +4,9 @@ Targets: EDCC and TDPA keep every scenario passive (E >= -1e-4 J) and bounded wh
 is not; sliding along a stiff wall, EDCC's passivation does at most 10 % of TDPA's tangential
 braking work, with a lower peak force. At the scenarios' settings ``none`` is a bounded limit
 cycle that generates energy without bound; at the stiff settings (``stiff_settings``: no
-actuator limit, the hand's damper down to what the hand model needs to be passive by itself)
-it diverges, and TDPA and EDCC-normal stay passive and bounded (docs/multidof.md).
+actuator limit, the hand's damper down to the least with which the hand model feeds no energy
+in by itself) it diverges, and TDPA and EDCC-normal stay passive and bounded
+(docs/multidof.md).
 """
 
 from dataclasses import replace

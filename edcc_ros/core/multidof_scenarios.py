@@ -391,11 +391,12 @@ def held_out_scenarios(count: int, seed: int = 0) -> list[NdScenario]:
 
 
 def least_passive_hand_damping(scenario: NdScenario) -> float:
-    """The least hand damping [N·s/m] with which ``scenario``'s hand model is passive by
-    itself: 0 on the Cartesian device, whose hand is part of each axis's exactly integrated
-    linear plant; on the planar arm, whose hand force is sampled at the start of each sample
-    and held over it through ``J(q)^T``, a sampled spring's ``K_h dt / 2`` (Colgate): below it
-    the arm's hand alone pumps the joints up, with no wall at all (docs/multidof.md)."""
+    """The least hand damping [N·s/m] with which ``scenario``'s hand model feeds no energy
+    in by itself: 0 on the Cartesian device, whose hand is part of each axis's exactly
+    integrated linear plant; on the planar arm, whose hand force is sampled at the start of
+    each sample and held over it through ``J(q)^T``, ``K_h dt / 2``, the negative damping of
+    the hold's half-sample lag (the term of Colgate's bound). Below it the arm's hand alone
+    pumps the joints up, with no wall at all (docs/multidof.md)."""
     if scenario.device == 'planar_arm':
         return scenario.hand_stiffness * scenario.dt / 2.0
     return 0.0

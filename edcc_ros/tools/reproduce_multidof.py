@@ -20,8 +20,9 @@ minimum energy, braking work against TDPA's). ``--held-out`` runs seeded random 
 corners instead of the four scenarios: the check of the constants on runs they were not
 chosen on. ``--stiff`` runs the scenarios at the stiff settings
 (:func:`~edcc_ros.core.multidof_scenarios.stiff_settings`: no actuator limit, the hand's
-damper down to what the hand model needs to be passive by itself), where ``none`` diverges;
-``metrics.json`` then says ``"settings": "stiff"``. The other overrides apply on top.
+damper down to the least with which the hand model feeds no energy in), where ``none``
+diverges; ``metrics.json`` then says ``"settings": "stiff"``. The other overrides apply on
+top.
 """
 
 from __future__ import annotations
@@ -164,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     '(> 0; inf for none)')
     ap.add_argument('--stiff', action='store_true',
                     help='run at the stiff settings: no actuator limit and the least hand '
-                    'damping with which the hand model is passive (docs/multidof.md)')
+                    'damping with which the hand model feeds no energy in (docs/multidof.md)')
     ap.add_argument('--held-out', type=int, default=0, metavar='COUNT',
                     help='instead of the scenarios, COUNT held-out planes and corners with '
                     'seeded random normals, stiffnesses and slide speeds (1..10000)')
