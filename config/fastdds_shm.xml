@@ -30,5 +30,19 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <!--
+      Every writer heartbeats every 50 ms instead of Fast DDS's 3 s: what a stalled reliable
+      reader (the recorder on a loaded machine) lost while its shared-memory port was full is
+      repaired only after a heartbeat, and a node waits 2 s at the end of a run for its
+      observers' acknowledgements (test/test_dds_profile.py).
+    -->
+    <data_writer profile_name="edcc_ros_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>50000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>

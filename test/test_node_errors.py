@@ -26,9 +26,9 @@ _NODES = textwrap.dedent("""
     from edcc_ros.nodes.common import GraphNode, run
 
     class Reporting(GraphNode):
-        def destroy_node(self):
+        def destroy_node(self, **kwargs):
             print('destroyed', self.get_name(), flush=True)
-            super().destroy_node()
+            super().destroy_node(**kwargs)
 
     class Fine(Reporting):
         def __init__(self):

@@ -363,7 +363,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import try_shutdown
     from edcc_ros.runtime import transport
-    from edcc_ros.nodes.common import make_executor
+    from edcc_ros.nodes.common import ack_deadline_from_now, make_executor
     from edcc_ros.runtime.realtime import apply_realtime_priority
     # Loaded now, not when the run ends: reading the bag and printing the table need them, and
     # their import (rosbags' type stores) takes a large part of the 2 s an interrupted run has
@@ -523,9 +523,10 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
         # recorder takes all it holds before it closes the bag.
         for n in composed:
             n.on_shutdown()
+        deadline = ack_deadline_from_now()
         for n in composed:
             executor.remove_node(n)
-            n.destroy_node()
+            n.destroy_node(ack_deadline=deadline)
         order = [n for n in procs if n not in ('emulator', 'recorder')] + [
             n for n in ('emulator', 'recorder') if n in procs]
         for name in order:

@@ -80,9 +80,12 @@ def observer_qos(mode: str) -> QoSProfile:
     return LOCKSTEP_QOS if mode == 'lockstep' else OBSERVER_QOS
 
 
-#: How long a node being destroyed waits for reliable observers to acknowledge its samples
-#: at the end of a run [s], over all its publishers.
-ACK_TIMEOUT_S = 2.0
+#: How long a process's nodes being destroyed wait for reliable observers to acknowledge
+#: their samples at the end of a run [s], over all their publishers. What a stalled reader lost
+#: is re-sent after the writer's next heartbeat: every 50 ms under config/fastdds_shm.xml, but
+#: every 3 s under Fast DDS's defaults (a node started by ``ros2 run`` or ``ros2 launch``), where
+#: a repair was measured to take up to two periods (test/test_dds_profile.py).
+ACK_TIMEOUT_S = 7.0
 #: The same after SIGINT or SIGTERM [s]. A terminal or a supervisor signals the whole group,
 #: so the recorder is closing at that moment too and a longer wait would only run out: the
 #: process must be gone within 2 s of the signal, and the bag keeps what reached the recorder.
@@ -393,14 +396,16 @@ class GraphNode(Node):
                 msg_type, topic, raw_callback, qos_profile, raw=True, **kwargs)
         return transport.subscribe(self, msg_type, topic, callback, make_dds)
 
-    def destroy_node(self) -> None:
+    def destroy_node(self, *, ack_deadline: float | None = None) -> None:
+        """Destroy the node once its reliable observers have acknowledged its samples, or
+        ``ack_deadline`` (``time.monotonic()``; by default :func:`ack_deadline` from now) has
+        passed. Nodes of one process share one deadline (:func:`run`)."""
         if self in _LIVE:
             _LIVE.remove(self)
         transport.detach(self)
         # A reliable observer (the recorder) may not have every sample yet: its publisher's
         # history has them until it acknowledges, so wait for that (bounded) before it goes.
-        budget = SIGNAL_ACK_TIMEOUT_S if transport.interrupted() else ACK_TIMEOUT_S
-        give_up = time.monotonic() + budget
+        give_up = ack_deadline if ack_deadline is not None else ack_deadline_from_now()
         for pub in list(self.publishers):
             left = give_up - time.monotonic()
             if left <= 0.0:
@@ -420,6 +425,13 @@ class GraphNode(Node):
         the executor (a device whose commands come in-process, from its thread): then only
         that thread is real time, and it raises itself (:func:`run`)."""
         return False
+
+
+def ack_deadline_from_now() -> float:
+    """When nodes destroyed now stop waiting for acknowledgements (``time.monotonic()``):
+    :data:`SIGNAL_ACK_TIMEOUT_S` after a signal, else :data:`ACK_TIMEOUT_S`."""
+    return time.monotonic() + (SIGNAL_ACK_TIMEOUT_S if transport.interrupted()
+                               else ACK_TIMEOUT_S)
 
 
 def fed_in_process(subscription: Any) -> bool:
@@ -515,8 +527,9 @@ def run(factories: Sequence[Callable[[], GraphNode]], args: list[str] | None = N
         finally:
             # A node whose __init__ raised is in no list but _LIVE: alive, its handles would
             # outlast the context and the process could hang in its exit.
+            deadline = ack_deadline_from_now()
             for n in nodes + [n for n in _LIVE if n not in nodes]:
-                n.destroy_node()
+                n.destroy_node(ack_deadline=deadline)
             try_shutdown()
             # Done and closed: a late second signal (ros2 launch forwards the terminal's
             # SIGINT) must not find Python's finalization, which puts SIG_DFL back, and end a
