@@ -175,31 +175,38 @@ def test_duration_ends_the_run_with_a_complete_bag(tmp_path: Path) -> None:
     assert params[RECORDER]['duration'] == 1.0
 
 
-def test_a_split_waits_for_the_parameters_of_every_node_found(tmp_path: Path) -> None:
-    """A part is not closed while a node's parameter query is open: the part may hold that
-    node's samples, and the answer goes into the open part (CI once saw a part without the
-    graph's parameters when the first query was lost and retried after the split)."""
+def test_a_split_waits_for_the_parameters_of_the_nodes_it_records(tmp_path: Path) -> None:
+    """A part is not closed while a node that publishes a recorded topic has its parameter
+    query open: the part may hold that node's samples, and the answer goes into the open part
+    (CI once saw a part without the graph's parameters when the first query was lost and
+    retried after the split). A node that only listens does not hold a split back."""
     import rclpy
     from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
     from edcc_ros.nodes.recorder import _Snapshot, Recorder
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
+    talker = rclpy.create_node('talker', namespace='/split_test', context=ctx)
+    talker.create_publisher(JointState, 'joint_states', 10)
     try:
-        rec = Recorder(context=ctx, parameter_overrides=[
+        rec = Recorder(context=ctx, namespace='/split_test', parameter_overrides=[
             Parameter('output_dir', value=str(tmp_path)), Parameter('bag_name', value='w'),
             Parameter('max_bag_duration', value=0.01)])
         try:
-            pending = _Snapshot('/some/node', time.monotonic() + 60.0)
-            rec._snapshots = {'/some/node': pending}
+            source = _Snapshot('/split_test/talker', time.monotonic() + 60.0)
+            listener = _Snapshot('/split_test/listener', time.monotonic() + 60.0)
+            rec._snapshots = {source.name: source, listener.name: listener}
             rec._opened -= 1.0                      # the part is long past its duration
             rec._flush()
-            assert rec._bag_path().name == 'w_0'    # still the first part
-            pending.done = True
+            assert rec._bag_path().name == 'w_0'    # the talker has not answered
+            source.done = True                      # the listener still has not
             rec._flush()
-            assert rec._bag_path().name == 'w_1'    # answered: the split happens
-            failed = _Snapshot('/mute/node', time.monotonic())
-            failed.failed = True                    # a node that never answers does not block
-            rec._snapshots['/mute/node'] = failed
+            assert rec._bag_path().name == 'w_1'
+            source.done, source.failed = False, True   # given up on: no longer blocks
+            rec._opened -= 1.0
+            rec._flush()
+            assert rec._bag_path().name == 'w_2'
+            del rec._snapshots[source.name]         # a publisher not even asked yet
             rec._opened -= 1.0
             rec._flush()
             assert rec._bag_path().name == 'w_2'
@@ -207,4 +214,5 @@ def test_a_split_waits_for_the_parameters_of_every_node_found(tmp_path: Path) ->
             rec.close()
             rec.destroy_node()
     finally:
+        talker.destroy_node()
         ctx.try_shutdown()

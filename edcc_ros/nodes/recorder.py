@@ -15,8 +15,8 @@
   variant, environment and gains produced it, and every later change follows as recorded;
 - with ``max_bag_size`` or ``max_bag_duration`` the recording is split into parts, each
   starting with the parameters of every node known so far; a split waits until every node
-  found on the graph has answered its parameter query (or ``parameter_timeout`` gave up on it),
-  so every part that holds a node's samples also names its parameters;
+  that publishes a recorded topic has answered its parameter query (or ``parameter_timeout``
+  gave up on it), so every part that holds a node's samples also names its parameters;
 - every ``flush_period`` the pending data is made durable (mcap: the open chunk is closed and
   the file flushed; sqlite3: the transaction is committed), which bounds what a SIGKILL loses;
 - on SIGINT, SIGTERM or the end of ``duration`` the bag is closed with its index and
@@ -187,10 +187,10 @@ class Recorder(GraphNode):
           'edcc_YYYYmmdd_HHMMSS', read_only=True)
         d('bag_version', 9, 'rosbag2 metadata version (8 or 9)', read_only=True, low=8, high=9)
         d('max_bag_size', 0, 'split when the bag file exceeds this size [bytes], checked '
-          'every flush_period, once every node found has its parameters in the bag; 0: no split',
+          'every flush_period, once every publisher has its parameters in the bag; 0: no split',
           read_only=True, low=0, high=2**62)
         d('max_bag_duration', 0.0, 'split after this long [s], checked every flush_period, '
-          'once every node found has its parameters in the bag; 0: no split',
+          'once every publisher has its parameters in the bag; 0: no split',
           read_only=True, low=0.0, high=1e9)
         d('flush_period', 1.0, 'make recorded data durable this often [s]: bounds what a '
           'SIGKILL loses', read_only=True, low=0.01, high=3600.0)
@@ -279,9 +279,7 @@ class Recorder(GraphNode):
         elif hasattr(storage, 'conn'):
             storage.conn.commit()
         p = self._params.values
-        # A split waits while a node's parameters are still being asked for: the part being
-        # written may hold that node's samples, and the answer is written into the open part.
-        if self._split and not any(not (s.done or s.failed) for s in self._snapshots.values()):
+        if self._split and not self._sources_unanswered():
             size = os.path.getsize(storage.path)
             if (p['max_bag_size'] and size >= p['max_bag_size']) or (
                     p['max_bag_duration'] and
@@ -294,6 +292,21 @@ class Recorder(GraphNode):
                 stamp = time.time_ns()
                 for node, known in self._known.items():
                     self._write_parameters(node, list(known.values()), stamp)
+
+    def _sources_unanswered(self) -> bool:
+        """Whether a node that publishes a recorded topic has not yet answered its parameter
+        query (nor been given up on): the open part may hold its samples, and its answer is
+        written into the open part, so a split waits for it. Other nodes (a tool that only
+        listens) do not hold a split back."""
+        for topic in self._topics.values():
+            if topic.name == PARAMETER_EVENTS:  # every node publishes it
+                continue
+            for info in self.get_publishers_info_by_topic(topic.name):
+                fqn = info.node_namespace.rstrip('/') + '/' + info.node_name
+                snap = self._snapshots.get(fqn)
+                if snap is None or not (snap.done or snap.failed):
+                    return True
+        return False
 
     def on_shutdown(self) -> None:
         self.close()
