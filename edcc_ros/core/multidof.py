@@ -74,7 +74,7 @@ from typing import ClassVar, Sequence, TypeVar
 
 from edcc_ros.core.device.loop import saturate
 from edcc_ros.core.memory import ErrorEnergyMemory
-from edcc_ros.core.passivation import Guards, Passivator, VARIANTS
+from edcc_ros.core.passivation import Guards, Passivator, UNANSWERED, VARIANTS
 from edcc_ros.core.registry import Registry
 from edcc_ros.core.validation import (choice, non_negative, ParameterError, positive,
                                       positive_or_inf)
@@ -218,7 +218,8 @@ class NdTdpa(NdMethod):
         fc, qd = s.fc, s.qd
         d0 = pas.predicted_displacement
         pas.reference_energy[0] = 0.0
-        e_pred = pas.energy
+        # The forces already sent act first (0 without a command delay: exact).
+        e_pred = pas.energy + pas.committed_work
         for j in range(n):
             e_pred += fc[j] * d0[j]
         if e_pred >= 0.0:
@@ -348,7 +349,7 @@ class NdEdccNormal(NdMethod):
             alpha = alphas[i]
             engaged = engaged or alpha != 0.0
             if several:
-                share, g, phi = face_force[i], gradient[i], pas._phi_prev[i]
+                share, g, phi = face_force[i], gradient[i], pas._phi_new[i]
                 for j in range(n):
                     phi[j] = share[j] + alpha * g[j]
         pas._deepest_prev = deepest
@@ -374,6 +375,15 @@ class NdEdccNormal(NdMethod):
             gain_w += share[j] * w[j] * g[j]
             curvature += w[j] * g[j] * g[j]
         e_pred = error - pdot_dt
+        if pas.command_delay:
+            # Across the delay: the depth reached when f_d starts acting, and the work of
+            # the forces already sent along this face until then.
+            travel = pas.predicted_travel
+            ahead = 0.0
+            for j in range(n):
+                ahead += g[j] * travel[j]
+            e_pred -= ahead
+            e_pred_energy += pas.face_committed[i]
         ref = memory.lookup(e_pred)
         variant = pas.variant
         if variant == 'passive':
@@ -453,17 +463,31 @@ class MultiDofPassivator:
                               limited f_d
     ``rule``                  the :class:`NdMethod` in effect (its ``control`` bound once)
 
+    ``committed_work``        with ``command_delay`` D, the predicted work of the D forces
+                              already sent, over the intervals they act on [J]
+
     :param inertia: per joint, the device's joint-space inertia [kg or kg·m^2] (diagonal);
         needed by ``prediction='model'``.
     :param prediction: one of :data:`PREDICTIONS`; ``velocity`` (eq. 8) by default.
+    :param command_delay: D [samples]: the force of sample k acts over [k+D, k+D+1] (timed
+        commands); the D forces sent before it act first, and the prediction spans them
+        (docs/multidof.md, "Across a command delay"). 0: the paper's, bit for bit.
+    :param unanswered: with D >= 1, what the device applies over the interval of a sample
+        whose force was not sent (:meth:`mark_unanswered`): ``zero`` (timed commands) or
+        ``hold`` (the previous force).
     """
 
     def __init__(self, dt: float, joints: int, method: str = 'edcc_normal',
                  variant: str = 'dissipative', guards: NdGuards | None = None, faces: int = 1,
                  memory_resolution: float = 0.0, memory_capacity: int = 1_000_000,
                  inertia: Sequence[float] | None = None,
-                 prediction: str = 'velocity') -> None:
+                 prediction: str = 'velocity', command_delay: int = 0,
+                 unanswered: str = 'hold') -> None:
         self.dt = positive('time step dt', dt)
+        if not 0 <= command_delay <= 100:
+            raise ParameterError(f'command_delay must be 0..100 samples, got {command_delay!r}')
+        self.command_delay = delay = int(command_delay)
+        self.unanswered = choice('unanswered', unanswered, UNANSWERED)
         if not 1 <= joints <= 16:
             raise ParameterError(f'joints must be 1..16, got {joints!r}')
         if not 1 <= faces <= 8:
@@ -494,7 +518,7 @@ class MultiDofPassivator:
         self.face_energy = [0.0] * m
         self.reference_energy = [math.nan] * m
         self.axes = [Passivator(dt, 'edcc', variant, self.guards.one_dof(), memory_resolution,
-                                memory_capacity) for _ in range(n)]
+                                memory_capacity, delay, self.unanswered) for _ in range(n)]
         self.memories = [ErrorEnergyMemory(memory_resolution, memory_capacity)
                          for _ in range(m)]
         self._q_prev = [0.0] * n
@@ -502,6 +526,22 @@ class MultiDofPassivator:
         self._dq_prev = [0.0] * n
         self._applied_prev2 = [0.0] * n
         self._phi_prev = [[0.0] * n for _ in range(m)]
+        # Per face, the force commanded along it this sample. Without a delay it acts over
+        # the coming interval, so it is credited at the next sample directly.
+        self._phi_new = (self._phi_prev if not delay
+                         else [[0.0] * n for _ in range(m)])
+        # The forces sent but not yet acting, and their shares per face (rings: no
+        # allocation per sample); slot ``_slot`` acts over [k, k+1].
+        self._in_flight = [[0.0] * n for _ in range(delay)]
+        self._phi_flight = [[[0.0] * n for _ in range(m)] for _ in range(delay)]
+        self._slot = 0
+        self._held = [0.0] * n
+        self._held_phi = [[0.0] * n for _ in range(m)]
+        self.predicted_travel = [0.0] * n
+        self.face_committed = [0.0] * m
+        self._d = [0.0] * n
+        self._c = [0.0] * n
+        self._a = [0.0] * n
         self._alpha = [0.0] * m
         self._deepest_prev = 0
         self.reset()
@@ -514,15 +554,20 @@ class MultiDofPassivator:
         self.force_guard_count = 0
         self.damping_guard_count = 0
         self.passivation_count = 0
+        self.committed_work = 0.0
         for lst in (self.force, self.passivation_force, self.axis_energy, self.face_energy,
                     self.predicted_displacement, self._dq, self._dq_prev,
-                    self._applied_prev2):
+                    self._applied_prev2, self.predicted_travel, self.face_committed,
+                    self._held, *self._in_flight):
             for i in range(len(lst)):
                 lst[i] = 0.0
         for i in range(self.faces):
             self.reference_energy[i] = math.nan
-            for j in range(self.joints):
-                self._phi_prev[i][j] = 0.0
+            for phi in (self._phi_prev, self._phi_new, self._held_phi,
+                        *self._phi_flight):
+                for j in range(self.joints):
+                    phi[i][j] = 0.0
+        self._slot = 0
         for p in self.axes:
             p.reset()
         for mem in self.memories:
@@ -580,7 +625,66 @@ class MultiDofPassivator:
             force = self.force
             for j in range(n):
                 force[j] = fc[j] + fd[j]
+        if self.command_delay:
+            self._send()
         return self.force
+
+    def _send(self) -> None:
+        """Put f[k] (and its face shares) in flight: it acts over [k+D, k+D+1]."""
+        delay, slot = self.command_delay, self._slot
+        out, held = self._in_flight[slot], self._held
+        before = self._in_flight[(slot - 1) % delay]
+        for j in range(self.joints):
+            held[j] = before[j]
+            out[j] = self.force[j]
+        # The face shares acting over [k, k+1] are credited at the next sample.
+        phis, phi_before = self._phi_flight[slot], self._phi_flight[(slot - 1) % delay]
+        for i in range(self.faces):
+            acting, new, h, b = phis[i], self._phi_new[i], self._held_phi[i], phi_before[i]
+            prev = self._phi_prev[i]
+            for j in range(self.joints):
+                prev[j] = acting[j]
+                h[j] = b[j]
+                acting[j] = new[j]
+        self._slot = (slot + 1) % delay
+        self._sync_axes(slot)
+
+    def _sync_axes(self, slot: int) -> None:
+        """The per-axis controllers predict with what is really in flight (the force
+        after the damping cap, or another method's, or nothing)."""
+        if self.method == 'edcc_axis':
+            sent = self._in_flight[slot]
+            for j, p in enumerate(self.axes):
+                p._in_flight[slot] = sent[j]
+
+    def commit(self, force: Sequence[float]) -> None:
+        """The force actually sent for the last sample was ``force``, not this controller's
+        (another method was applied): it is what acts over [k+D, k+D+1]. No-op with D = 0,
+        where the applied force is all the controller uses."""
+        if not self.command_delay:
+            return
+        slot = (self._slot - 1) % self.command_delay
+        sent = self._in_flight[slot]
+        for j in range(self.joints):
+            sent[j] = force[j]
+        self._sync_axes(slot)
+
+    def mark_unanswered(self) -> None:
+        """The force of the last sample was not sent: with D >= 1 its interval gets zero
+        (``unanswered='zero'``) or the force before it (``'hold'``). No-op with D = 0, where
+        the device holds the previous force and the observer sees what it applied."""
+        if not self.command_delay:
+            return
+        slot = (self._slot - 1) % self.command_delay
+        sent, phis = self._in_flight[slot], self._phi_flight[slot]
+        zero = self.unanswered == 'zero'
+        for j in range(self.joints):
+            sent[j] = 0.0 if zero else self._held[j]
+        for i in range(self.faces):
+            phi, held = phis[i], self._held_phi[i]
+            for j in range(self.joints):
+                phi[j] = 0.0 if zero else held[j]
+        self._sync_axes(slot)
 
     def _predict(self, qd: Sequence[float], fc: Sequence[float],
                  applied_prev: Sequence[float]) -> None:
@@ -588,6 +692,9 @@ class MultiDofPassivator:
         ``model``, for joint inertia I and the forces f applied over each sample,
         ``2 dq[k] - dq[k-1] + (f[k-2] - f_c[k]) dt^2 / (2 I)`` (exact for a mass under
         held forces and a constant hand; docs/multidof.md)."""
+        if self.command_delay:
+            self._predict_delayed(qd, fc, applied_prev)
+            return
         d0, dt = self.predicted_displacement, self.dt
         prev2 = self._applied_prev2
         if self.model and self.steps >= 2:
@@ -599,3 +706,53 @@ class MultiDofPassivator:
                 d0[j] = qd[j] * dt
         for j in range(self.joints):
             prev2[j] = applied_prev[j]
+
+    def _predict_delayed(self, qd: Sequence[float], fc: Sequence[float],
+                         applied_prev: Sequence[float]) -> None:
+        """With D >= 1: the D committed intervals [k+i, k+i+1] under the forces in flight,
+        then the displacement of [k+D, k+D+1], the one f_d acts on, without f_d.
+
+        ``velocity``: every interval moves ``qd dt`` (eq. 8 across the delay, as in 1 DOF).
+        ``model``: each interval's displacement follows from the one before it,
+        ``dq[i+1] = dq[i] + c - W (a[i] + a[i-1])`` with ``a`` the force applied over each
+        interval and ``c = 2 W h`` the hand's part, measured from the last two displacements
+        (docs/multidof.md). Sets ``predicted_travel`` (the sum over the D intervals),
+        ``committed_work`` and, per face, ``face_committed``.
+        """
+        n, dt, delay, slot = self.joints, self.dt, self.command_delay, self._slot
+        d0, travel, d, c, a = self.predicted_displacement, self.predicted_travel, self._d, \
+            self._c, self._a
+        w, prev2 = self._w, self._applied_prev2
+        model = self.model and self.steps >= 2
+        for j in range(n):
+            if model:
+                c[j] = self._dq[j] - self._dq_prev[j] + w[j] * (applied_prev[j] + prev2[j])
+                d[j] = self._dq[j]
+                a[j] = applied_prev[j]
+            else:
+                d[j] = qd[j] * dt
+            travel[j] = 0.0
+        several = self.faces > 1
+        committed = self.face_committed
+        for i in range(self.faces):
+            committed[i] = 0.0
+        work = 0.0
+        for s in range(delay):
+            index = (slot + s) % delay
+            sent = self._in_flight[index]
+            for j in range(n):
+                if model:
+                    d[j] += c[j] - w[j] * (sent[j] + a[j])
+                    a[j] = sent[j]
+                work += sent[j] * d[j]
+                travel[j] += d[j]
+            if several:
+                for i, phi in enumerate(self._phi_flight[index]):
+                    for j in range(n):
+                        committed[i] += phi[j] * d[j]
+        for j in range(n):
+            d0[j] = d[j] + c[j] - w[j] * (fc[j] + a[j]) if model else d[j]
+            prev2[j] = applied_prev[j]
+        self.committed_work = work
+        if not several:
+            committed[0] = work

@@ -205,7 +205,9 @@ class NdPassivationStage:
     A method whose rule damps in task space (``edcc_normal``: along the normals) runs with
     ``guards``, the others (``tdpa``, ``edcc_axis``: joint velocities) with ``joint_guards``,
     as :func:`~edcc_ros.core.multidof_scenarios.simulate_nd` does. ``prediction`` and
-    ``inertia`` (per joint, for the ``model`` prediction) are the core controller's.
+    ``inertia`` (per joint, for the ``model`` prediction), ``command_delay`` and
+    ``unanswered`` are the core controller's. With a command delay every controller predicts
+    with the forces really sent, the applied method's (:meth:`MultiDofPassivator.commit`).
     """
 
     COUNTERS = ('velocity_guard_count', 'force_guard_count', 'damping_guard_count',
@@ -215,7 +217,8 @@ class NdPassivationStage:
                  variant: str = 'dissipative', guards: NdGuards | None = None,
                  joint_guards: NdGuards | None = None, memory_resolution: float = 0.0,
                  memory_capacity: int = 1_000_000, inertia: Sequence[float] | None = None,
-                 prediction: str = 'velocity') -> None:
+                 prediction: str = 'velocity', command_delay: int = 0,
+                 unanswered: str = 'hold') -> None:
         self.variant = choice('variant', variant, VARIANTS)
         self.prediction = choice('prediction', prediction, PREDICTIONS)
         guards = guards if guards is not None else NdGuards()
@@ -224,8 +227,10 @@ class NdPassivationStage:
         self.methods = {m: MultiDofPassivator(dt, joints, m, self.variant,
                                               guards if self._task_space[m] else joint_guards,
                                               faces, memory_resolution, memory_capacity,
-                                              inertia, self.prediction)
+                                              inertia, self.prediction, command_delay,
+                                              unanswered)
                         for m in NDOF_METHODS}
+        self.command_delay = command_delay
         self._runs = tuple(self.methods.values())
         self.joints, self.faces, self.dt = joints, faces, dt
         self.method = nd_method(method)
@@ -249,6 +254,12 @@ class NdPassivationStage:
             p.guards = g
             for axis in p.axes:
                 axis.set_guards(g.one_dof())
+
+    def mark_unanswered(self) -> None:
+        """The last sample's force was not sent
+        (:meth:`~edcc_ros.core.multidof.MultiDofPassivator.mark_unanswered`)."""
+        for p in self._runs:
+            p.mark_unanswered()
 
     @property
     def energy(self) -> float:
@@ -285,6 +296,11 @@ class NdPassivationStage:
             before[c] = getattr(active, name)
         for p in self._runs:
             p.step(q, qd, fc, applied_prev, reference, self.depth, self.gradient, self.share)
+        if self.command_delay:
+            sent = active.force
+            for p in self._runs:
+                if p is not active:
+                    p.commit(sent)
         counts = self.counts
         for c, name in enumerate(self.COUNTERS):
             counts[name] += getattr(active, name) - before[c]

@@ -485,7 +485,7 @@ class NdTrajectory:
 
 def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
                 guards: NdGuards | None = None,
-                prediction: str | None = None) -> NdTrajectory:
+                prediction: str | None = None, command_delay: int = 0) -> NdTrajectory:
     """Run ``scenario`` with a registered N-DOF ``method`` (:func:`nd_method_names`).
 
     The run stops early, flagged ``diverged``, if the tool leaves ``divergence_limit`` [m]
@@ -493,6 +493,8 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
 
     :param guards: instead of the scenario's (``guards`` or ``joint_guards`` by method).
     :param prediction: instead of the scenario's (:data:`edcc_ros.core.multidof.PREDICTIONS`).
+    :param command_delay: D [samples]: f[k] acts over [k+D, k+D+1], as timed commands that
+        all arrive in time (zero before the first); the controller predicts across D.
     """
     rule = NDOF_REGISTRY.lookup(method)
     env = scenario.make_environment()
@@ -504,7 +506,11 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
                   else scenario.joint_guards)
     pas = MultiDofPassivator(scenario.dt, nj, method, variant, guards, faces,
                              inertia=scenario.inertia(),
-                             prediction=prediction or scenario.prediction)
+                             prediction=prediction or scenario.prediction,
+                             command_delay=command_delay,
+                             unanswered='zero' if command_delay else 'hold')
+    # The efforts sent and not yet acting: slot k % D acts over [k, k+1].
+    in_flight = [[0.0] * nj for _ in range(command_delay)]
     reference = scenario.reference_joints(env)
     steps = scenario.steps
     cols = {name: np.zeros((steps, width)) for name, width in (
@@ -543,8 +549,14 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
             for j in range(nj):
                 shares[i][j] = fn * grads[i][j]
         f = pas.step(y, v, fc_joint, applied_prev, reference, contact.depth, grads, shares)
-        for j in range(nj):
-            effort[j] = -f[j]
+        if command_delay:
+            sent = in_flight[k % command_delay]
+            for j in range(nj):
+                effort[j] = -sent[j]
+                sent[j] = f[j]
+        else:
+            for j in range(nj):
+                effort[j] = -f[j]
         applied = device.write(effort)
         for j in range(nj):
             applied_prev[j] = -applied[j]

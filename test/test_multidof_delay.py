@@ -1,0 +1,198 @@
+"""The N-DOF passivation across a command delay (timed commands, issue #15).
+
+With ``command_delay`` D the force computed at sample k acts over [k+D, k+D+1], and the D
+forces sent before it act first (docs/multidof.md, "Across a command delay"). Known answer:
+a pure mass under held forces and a constant push moves exactly as the ``model``
+prediction says across the D committed intervals, so the energy stays at its target to
+rounding. A controller that predicts as if its force acted at once (D = 0) corrects each
+sample D samples too late, and a stiff wall pumps energy.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from edcc_ros.core.multidof import MultiDofPassivator, NdGuards
+from edcc_ros.core.multidof_graph import (joint_reference, make_kinematics, make_nd_device,
+                                          NdDeviceLoop, NdEnvironmentStage,
+                                          NdPassivationStage)
+from edcc_ros.core.multidof_scenarios import get_nd_scenario, simulate_nd
+from edcc_ros.core.validation import ParameterError
+
+DT = 1e-3
+MASS = (0.2, 0.3, 0.25)
+PUSH = (4.0, -2.0, 3.0)
+GUARDS = NdGuards(velocity_threshold=1e-9)
+NORMAL = [c / 3.0 for c in (2.0, 1.0, 2.0)]
+
+
+def plane(stiffness, gain):
+    """A plane 2 mm ahead of the start along NORMAL; it releases ``gain`` times what it
+    stores (1.5: active), sampled at 1 kHz against 0.2-0.3 kg and no damping."""
+    def field(x, v):
+        p = sum(n * c for n, c in zip(NORMAL, x)) - 0.002
+        rate = sum(n * c for n, c in zip(NORMAL, v))
+        fn = (stiffness if rate >= 0.0 else stiffness * gain) * p if p > 0.0 else 0.0
+        return [fn * n for n in NORMAL], [p], [NORMAL]
+    return field
+
+
+def run_delayed(method, prediction, field, delay, told, steps=600, unanswered_every=0):
+    """The 3-axis pure mass of test_multidof_prediction.py behind a device that applies
+    each force ``delay`` samples late (zero before the first); the controller is told
+    ``told``. Every ``unanswered_every``-th force is not sent (the interval gets zero)."""
+    pas = MultiDofPassivator(DT, 3, method, 'dissipative', GUARDS, inertia=MASS,
+                             prediction=prediction, command_delay=told, unanswered='zero')
+    x, v = [0.0] * 3, [0.3, -0.1, 0.2]
+    x_prev = [a - b * DT for a, b in zip(x, v)]
+    applied = [0.0] * 3
+    in_flight = [[0.0] * 3 for _ in range(delay)]
+    energies = []
+    for k in range(steps):
+        v_est = [(a - b) / DT for a, b in zip(x, x_prev)]
+        fc, depth, grad = field(x, v_est)
+        f = list(pas.step(x, v_est, fc, applied, (), depth, grad))
+        if unanswered_every and k % unanswered_every == 0:
+            pas.mark_unanswered()
+            f = [0.0] * 3
+        if delay:
+            in_flight[k % delay], f = f, in_flight[k % delay]
+        energies.append(pas.energy)
+        x_prev = list(x)
+        for j in range(3):
+            a = (PUSH[j] - f[j]) / MASS[j]
+            x[j] += v[j] * DT + 0.5 * a * DT * DT
+            v[j] += a * DT
+        applied = f
+    return np.array(energies), pas
+
+
+@pytest.mark.parametrize('delay', [1, 2])
+@pytest.mark.parametrize('method,gain', [('tdpa', 1.0), ('edcc_normal', 1.5)])
+def test_the_model_prediction_across_the_delay_is_exact_where_the_undelayed_one_pumps(
+        delay, method, gain):
+    """TDPA into an 18 kN/m plane, EDCC-normal against one that returns 1.5 times what it
+    absorbed: each corrected sample lands on its target (E >= 0, E >= E_mem) to rounding
+    once the controller knows D, and falls far below zero when it does not."""
+    field = plane(18000.0, gain)
+    told, pas = run_delayed(method, 'model', field, delay, delay)
+    assert pas.passivation_count > 10
+    assert told.min() >= -1e-12
+    blind, _ = run_delayed(method, 'model', field, delay, 0)
+    assert blind.min() < -1e-2
+
+
+@pytest.mark.parametrize('delay', [1, 2])
+def test_the_velocity_prediction_spans_the_delay_too(delay):
+    """Eq. 8 across D (every interval at the last velocity, the forces in flight first),
+    EDCC-normal against a 2 kN/m active plane, where eq. 8 itself holds well."""
+    field = plane(2000.0, 1.5)
+    told, pas = run_delayed('edcc_normal', 'velocity', field, delay, delay, steps=1500)
+    assert pas.passivation_count > 10
+    assert told.min() >= -1e-12
+    blind, _ = run_delayed('edcc_normal', 'velocity', field, delay, 0, steps=1500)
+    assert blind.min() < -1e-3
+
+
+@pytest.mark.parametrize('method,gain', [('tdpa', 1.0), ('edcc_normal', 1.5)])
+def test_a_force_not_sent_is_predicted_as_the_zero_the_device_applies(method, gain):
+    told, pas = run_delayed(method, 'model', plane(18000.0, gain), 2, 2, unanswered_every=7)
+    assert pas.passivation_count > 10
+    assert told.min() >= -1e-12
+
+
+def test_the_forces_in_flight_are_what_was_sent():
+    pas = MultiDofPassivator(DT, 2, 'tdpa', command_delay=2, unanswered='hold')
+    zero = [0.0, 0.0]
+    sent = []
+    for k in range(4):
+        f = list(pas.step([0.001 * k, 0.0], [1.0, 0.0], [float(k + 1), -1.0], zero))
+        sent.append(f)
+        if k == 2:
+            pas.mark_unanswered()          # 'hold': the device keeps the force before it
+            sent[-1] = sent[-2]
+        if k == 3:
+            pas.commit([9.0, 8.0])         # another controller's force went out
+            sent[-1] = [9.0, 8.0]
+    # Slot 0 acts next (sample 4), then slot 1: the forces of samples 2 and 3.
+    assert pas._in_flight == [sent[2], sent[3]]
+    with pytest.raises(ParameterError, match='command_delay'):
+        MultiDofPassivator(DT, 2, 'tdpa', command_delay=-1)
+    with pytest.raises(ParameterError, match='unanswered'):
+        MultiDofPassivator(DT, 2, 'tdpa', command_delay=1, unanswered='drop')
+
+
+def staged(name, method, delay, switch=None):
+    """The scenario through the three stages of the graph, behind a device that applies
+    each command D samples late, as timed commands that all arrive in time do."""
+    sc = get_nd_scenario(name)
+    p = sc.device_params
+    arm = sc.device == 'planar_arm'
+    joints = 2 if arm else sc.task_dim
+    links = (p['l1'], p['l2']) if arm else ()
+    mass = p['inertia'] if arm else (p['mass'],) * joints
+    device = NdDeviceLoop(make_nd_device(
+        sc.device, sc.dt, joints, sc.make_hand(), sc.start_joints(), mass,
+        (p['damping'],) * joints, 0.0, p['max_effort'], links))
+    kin = make_kinematics(sc.device, joints, links)
+    env = sc.make_environment()
+    stage = NdEnvironmentStage(kin, env, joint_reference(kin, env, sc.start, sc.elbow))
+    pas = NdPassivationStage(sc.dt, joints, env.faces, method, 'dissipative', sc.guards,
+                             sc.joint_guards, inertia=sc.inertia(), prediction=sc.prediction,
+                             command_delay=delay, unanswered='zero')
+    in_flight = [[0.0] * joints for _ in range(delay)]
+    applied_prev = [0.0] * joints
+    energy, force = [], []
+    for k in range(sc.steps):
+        if switch is not None and k == switch[0]:
+            pas.set_method(switch[1])
+        device.tick()
+        q, qd = device.read()
+        assert stage.evaluate(q, qd)
+        f = pas.step(q, qd, list(stage.fc), applied_prev, stage.reference, stage.contact)
+        effort = [-v for v in in_flight[k % delay]]
+        in_flight[k % delay] = list(f)
+        assert device.answer(effort, device.index)
+        applied = device.step()
+        for j in range(joints):
+            applied_prev[j] = -applied[j]
+        energy.append(pas.energy)
+        force.append(list(f))
+    return {'energy': np.array(energy), 'force': np.array(force), 'stage': pas}
+
+
+@pytest.mark.parametrize('name,method', [('wall_3d_slide', 'tdpa'),
+                                         ('wall_3d_slide', 'edcc_normal'),
+                                         ('corner_3d', 'edcc_normal'),
+                                         ('planar_arm_wall', 'edcc_axis')])
+def test_stages_equal_the_offline_loop_with_a_delay_bit_for_bit(name, method):
+    ref = simulate_nd(get_nd_scenario(name), method, command_delay=2)
+    got = staged(name, method, 2)
+    k = ref.steps
+    assert k > 0
+    assert np.array_equal(got['energy'][:k], ref.energy)
+    assert np.array_equal(got['force'][:k], ref.force)
+
+
+def test_after_a_switch_every_controller_predicts_with_the_forces_sent():
+    got = staged('wall_3d_slide', 'tdpa', 2, (1500, 'edcc'))
+    stage = got['stage']
+    flights = [p._in_flight for p in stage.methods.values()]
+    assert all(f == flights[0] for f in flights)
+    sent = got['force'][-2:]
+    assert sorted(map(list, sent)) == sorted(flights[0])
+
+
+@pytest.mark.parametrize('method', ['tdpa', 'edcc_normal'])
+@pytest.mark.parametrize('delay', [1, 2])
+def test_wall_3d_slide_across_a_delay_stays_bounded_and_near_passive(method, delay):
+    """The scenario with its hand (not a constant push) behind the delay: measured min E
+    (docs/multidof.md, "Across a command delay")."""
+    tr = simulate_nd(get_nd_scenario('wall_3d_slide'), method, command_delay=delay)
+    assert not tr.diverged
+    bound = {('tdpa', 1): 1e-4, ('tdpa', 2): 1e-3, ('edcc_normal', 1): 1e-4,
+             ('edcc_normal', 2): 1e-4}[method, delay]
+    assert tr.energy.min() >= -bound, tr.energy.min()
+    assert float(np.max(tr.depth)) < 3e-3
+    assert math.isfinite(tr.energy[-1])
