@@ -38,7 +38,7 @@ def test_edcc_is_edcc_normal_and_the_nodes_get_the_scenarios_device(tmp_path: Pa
     assert params['sim_device']['wait_for_subscribers'] == 4
 
 
-def test_the_emulator_gets_a_driver_of_the_scenarios_axes_with_held_commands(
+def test_the_emulator_gets_a_driver_of_the_scenarios_axes_with_timed_commands(
         tmp_path: Path) -> None:
     from edcc_ros.drivers.emulator import nd_scenario_emulator
     a = args(tmp_path, '--scenario', 'wall_3d_slide', '--device', 'emulator')
@@ -47,8 +47,13 @@ def test_the_emulator_gets_a_driver_of_the_scenarios_axes_with_held_commands(
     drv, pas = params['device_driver'], params['passivation']
     assert drv['joint_names'] == pas['joint_names'] == ['x', 'y', 'z']
     assert drv['port'] == str(tmp_path / 'out' / 'device') and drv['auto_enable']
-    # The N-DOF passivation has no prediction across a delay: held commands.
-    assert drv['command_delay'] == 0 and pas['command_delay'] == 0
+    # Timed commands, D = 2 as for a 1-DOF device, and the passivation predicts across it.
+    assert drv['command_delay'] == 2 and pas['command_delay'] == 2
+    assert pas['unanswered'] == 'zero'
+    held = build_parameters(args(tmp_path, '--scenario', 'wall_3d_slide', '--device',
+                                 'emulator', '--command-delay', '0'))
+    assert held['device_driver']['command_delay'] == held['passivation']['command_delay'] == 0
+    assert held['passivation']['unanswered'] == 'hold'
     assert pas['kinematics'] == params['virtual_environment']['kinematics'] == 'cartesian'
     # Each axis converts as the emulator's encoder and amplifier do.
     emu = nd_scenario_emulator('wall_3d_slide')
@@ -74,10 +79,8 @@ def test_the_params_file_reads_back_as_written(tmp_path: Path) -> None:
     (['--scenario', 'planar_arm_wall', '--device', 'emulator'], 'Cartesian device'),
     (['--scenario', 'wall_3d_slide', '--device', 'serial', '--port', '/dev/null'],
      'Cartesian device'),
-    (['--scenario', 'wall_3d_slide', '--device', 'emulator', '--command-delay', '2'],
-     '1-DOF only'),
     (['--scenario', 'wall_3d_slide', '--mode', 'realtime', '--command-delay', '2'],
-     '1-DOF only'),
+     'needs --device emulator'),
     (['--scenario', 'wall_3d_slide', '--method', 'pid'], 'invalid choice'),
 ])
 def test_what_does_not_fit_is_refused_in_one_line(

@@ -8,7 +8,7 @@ rounding. A controller that predicts as if its force acted at once (D = 0) corre
 sample D samples too late, and a stiff wall pumps energy.
 """
 
-import math
+import dataclasses
 
 import numpy as np
 import pytest
@@ -17,7 +17,7 @@ from edcc_ros.core.multidof import MultiDofPassivator, NdGuards
 from edcc_ros.core.multidof_graph import (joint_reference, make_kinematics, make_nd_device,
                                           NdDeviceLoop, NdEnvironmentStage,
                                           NdPassivationStage)
-from edcc_ros.core.multidof_scenarios import get_nd_scenario, simulate_nd
+from edcc_ros.core.multidof_scenarios import EMULATED_RESOLUTION, get_nd_scenario, simulate_nd
 from edcc_ros.core.validation import ParameterError
 
 DT = 1e-3
@@ -186,13 +186,43 @@ def test_after_a_switch_every_controller_predicts_with_the_forces_sent():
 
 @pytest.mark.parametrize('method', ['tdpa', 'edcc_normal'])
 @pytest.mark.parametrize('delay', [1, 2])
-def test_wall_3d_slide_across_a_delay_stays_bounded_and_near_passive(method, delay):
-    """The scenario with its hand (not a constant push) behind the delay: measured min E
-    (docs/multidof.md, "Across a command delay")."""
-    tr = simulate_nd(get_nd_scenario('wall_3d_slide'), method, command_delay=delay)
+@pytest.mark.parametrize('resolution', [0.0, EMULATED_RESOLUTION])
+def test_wall_3d_slide_across_a_delay_stays_passive(method, delay, resolution):
+    """The scenario with its hand (not a constant push) behind the delay, with exact
+    positions and with the emulated device's encoder: E >= -1e-4 J, the target of issue #15
+    (measured: docs/multidof.md, "Across a command delay")."""
+    sc = get_nd_scenario('wall_3d_slide')
+    sc = dataclasses.replace(sc, device_params={**sc.device_params, 'resolution': resolution})
+    tr = simulate_nd(sc, method, command_delay=delay)
     assert not tr.diverged
-    bound = {('tdpa', 1): 1e-4, ('tdpa', 2): 1e-3, ('edcc_normal', 1): 1e-4,
-             ('edcc_normal', 2): 1e-4}[method, delay]
-    assert tr.energy.min() >= -bound, tr.energy.min()
-    assert float(np.max(tr.depth)) < 3e-3
-    assert math.isfinite(tr.energy[-1])
+    assert tr.energy.min() >= -1e-4, tr.energy.min()
+    assert float(np.max(tr.depth)) < 4e-3
+    # Blind to the delay, the same controller is far from passive.
+    blind = staged_blind('wall_3d_slide', method, delay, resolution)
+    assert blind.min() < -5e-3, blind.min()
+
+
+def staged_blind(name, method, delay, resolution):
+    """simulate_nd's loop with the device delaying by ``delay`` and the controller told 0."""
+    sc = get_nd_scenario(name)
+    sc = dataclasses.replace(sc, device_params={**sc.device_params, 'resolution': resolution})
+    env, device = sc.make_environment(), sc.make_device()
+    pas = MultiDofPassivator(sc.dt, 3, method, 'dissipative', sc.guards, env.faces,
+                             inertia=sc.inertia(), prediction=sc.prediction)
+    contact = env.new_contact()
+    applied_prev = [0.0] * 3
+    in_flight = [[0.0] * 3 for _ in range(delay)]
+    energy = []
+    for k in range(sc.steps):
+        device.read()
+        q, qd = device.position, device.velocity
+        env.evaluate(q, qd, contact)          # Cartesian: x = q, J = I
+        shares = [[contact.normal_force[0] * g for g in contact.normal[0]]]
+        f = pas.step(q, qd, contact.force, applied_prev, (), contact.depth, contact.normal,
+                     shares)
+        effort = [-v for v in in_flight[k % delay]]
+        in_flight[k % delay] = list(f)
+        applied = device.write(effort)
+        applied_prev = [-v for v in applied]
+        energy.append(pas.energy)
+    return np.array(energy)

@@ -28,7 +28,7 @@ def refused(module: str, *params: str) -> str:
 
 def test_n_joint_nodes_refuse_what_does_not_fit_with_a_reason() -> None:
     nd = 'kinematics:=cartesian'
-    assert 'command_delay is a 1-DOF option' in refused('passivation', nd, 'command_delay:=2')
+    assert 'max_effort is a 1-DOF option' in refused('passivation', nd, 'max_effort:=5.0')
     assert 'needs N joints' in refused('passivation', 'method:=edcc_normal')
     assert 'distinct' in refused('passivation', nd, 'joint_names:=[x, x, z]')
     assert 'is a 1-DOF law' in refused('virtual_environment', nd,

@@ -307,14 +307,16 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The parameters of every node of the run ``args`` describes (pure: no rclpy)."""
     params = default_parameters()
     if getattr(args, 'ndof', False):
-        # N joints: the simulated or emulated device with held commands
-        # (experiment_args.check_dof).
+        # N joints: the simulated device with held commands, or the emulated one with timed
+        # commands (experiment_args.check_dof).
         for node, values in nd_scenario_parameters(get_nd_scenario(args.scenario), args.method,
                                                    args.variant, args.mode,
                                                    args.duration).items():
             params.setdefault(node, {}).update(values)
         if args.device == 'emulator':
-            use_nd_emulator(params, get_nd_scenario(args.scenario), str(args.out / 'device'))
+            use_nd_emulator(params, get_nd_scenario(args.scenario), str(args.out / 'device'),
+                            HARDWARE_COMMAND_DELAY if args.command_delay is None
+                            else args.command_delay)
         return _observers(args, params)
     scenario = get_scenario(args.scenario)
     for node, values in scenario_parameters(scenario, args.method, args.variant,

@@ -231,8 +231,8 @@ def check(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def check_dof(args: argparse.Namespace) -> None:
-    """An N-DOF scenario runs the simulated device, or the emulated Cartesian device, with
-    held commands; ``edcc`` is then
+    """An N-DOF scenario runs the simulated device with held commands, or the emulated
+    Cartesian device with timed ones (``--command-delay``, default 2); ``edcc`` is then
     :data:`~edcc_ros.core.multidof_graph.DEFAULT_ND_EDCC` (``args.method`` says which). The
     N-DOF methods need an N-DOF scenario."""
     args.ndof = args.scenario in NDOF_SCENARIOS
@@ -248,9 +248,10 @@ def check_dof(args: argparse.Namespace) -> None:
                             'scenario runs the simulated device (--device sim) or, with a '
                             f'Cartesian device ({", ".join(EMULATED_ND_SCENARIOS)}), the '
                             'emulator (--device emulator)')
-    if args.command_delay:
-        raise ArgumentError(f'--command-delay is 1-DOF only; {args.scenario} runs with the '
-                            'newest command by each deadline (held commands)')
+    if args.command_delay and args.device != 'emulator':
+        raise ArgumentError(f'--command-delay needs --device emulator for {args.scenario}; '
+                            'the simulated N-DOF device applies the newest command by each '
+                            'deadline (held commands)')
     args.method = nd_method(args.method)
 
 

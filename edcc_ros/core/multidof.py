@@ -439,6 +439,12 @@ class NdEdccNormal(NdMethod):
         energies[deepest] += rest
 
 
+#: Samples over which the delayed model prediction measures the rate of change of the
+#: hand's part of the acceleration (docs/multidof.md, "Across a command delay"): long enough
+#: to average the encoder's quantization out of a third difference, short against the
+#: hand's own dynamics.
+HAND_TREND_SAMPLES = 8
+
 #: Gauss-Seidel sweeps over the faces of ``edcc_normal`` under the model prediction.
 _SWEEPS = 4
 
@@ -542,6 +548,11 @@ class MultiDofPassivator:
         self._d = [0.0] * n
         self._c = [0.0] * n
         self._a = [0.0] * n
+        self._trend = [0.0] * n
+        # The last HAND_TREND_SAMPLES values of c per joint (a ring; slot = the oldest).
+        self._hand = [[0.0] * HAND_TREND_SAMPLES for _ in range(n)]
+        self._hand_slot = 0
+        self._hand_seen = 0
         self._alpha = [0.0] * m
         self._deepest_prev = 0
         self.reset()
@@ -568,6 +579,10 @@ class MultiDofPassivator:
                 for j in range(self.joints):
                     phi[i][j] = 0.0
         self._slot = 0
+        self._hand_slot = self._hand_seen = 0
+        for lst in self._hand:
+            for i in range(len(lst)):
+                lst[i] = 0.0
         for p in self.axes:
             p.reset()
         for mem in self.memories:
@@ -714,24 +729,34 @@ class MultiDofPassivator:
 
         ``velocity``: every interval moves ``qd dt`` (eq. 8 across the delay, as in 1 DOF).
         ``model``: each interval's displacement follows from the one before it,
-        ``dq[i+1] = dq[i] + c - W (a[i] + a[i-1])`` with ``a`` the force applied over each
-        interval and ``c = 2 W h`` the hand's part, measured from the last two displacements
-        (docs/multidof.md). Sets ``predicted_travel`` (the sum over the D intervals),
-        ``committed_work`` and, per face, ``face_committed``.
+        ``dq[i+1] = dq[i] + c_i - W (a[i] + a[i-1])`` with ``a`` the force applied over each
+        interval and ``c_i = 2 W h`` the hand's part: measured from the last two displacements
+        (as at D = 0) and extrapolated over the horizon at the rate it changed over the last
+        :data:`HAND_TREND_SAMPLES` samples (docs/multidof.md, "Across a command delay"). Sets
+        ``predicted_travel`` (the sum over the D intervals), ``committed_work`` and, per face,
+        ``face_committed``.
         """
         n, dt, delay, slot = self.joints, self.dt, self.command_delay, self._slot
         d0, travel, d, c, a = self.predicted_displacement, self.predicted_travel, self._d, \
             self._c, self._a
         w, prev2 = self._w, self._applied_prev2
         model = self.model and self.steps >= 2
+        trend, hand, slot_h = self._trend, self._hand, self._hand_slot
+        span = HAND_TREND_SAMPLES
         for j in range(n):
             if model:
-                c[j] = self._dq[j] - self._dq_prev[j] + w[j] * (applied_prev[j] + prev2[j])
+                cj = self._dq[j] - self._dq_prev[j] + w[j] * (applied_prev[j] + prev2[j])
+                trend[j] = (cj - hand[j][slot_h]) / span if self._hand_seen >= span else 0.0
+                hand[j][slot_h] = cj
+                c[j] = cj
                 d[j] = self._dq[j]
                 a[j] = applied_prev[j]
             else:
                 d[j] = qd[j] * dt
             travel[j] = 0.0
+        if model:
+            self._hand_slot = (slot_h + 1) % span
+            self._hand_seen += 1
         several = self.faces > 1
         committed = self.face_committed
         for i in range(self.faces):
@@ -742,7 +767,7 @@ class MultiDofPassivator:
             sent = self._in_flight[index]
             for j in range(n):
                 if model:
-                    d[j] += c[j] - w[j] * (sent[j] + a[j])
+                    d[j] += c[j] + (s + 1) * trend[j] - w[j] * (sent[j] + a[j])
                     a[j] = sent[j]
                 work += sent[j] * d[j]
                 travel[j] += d[j]
@@ -751,7 +776,8 @@ class MultiDofPassivator:
                     for j in range(n):
                         committed[i] += phi[j] * d[j]
         for j in range(n):
-            d0[j] = d[j] + c[j] - w[j] * (fc[j] + a[j]) if model else d[j]
+            d0[j] = (d[j] + c[j] + (delay + 1) * trend[j] - w[j] * (fc[j] + a[j]) if model
+                     else d[j])
             prev2[j] = applied_prev[j]
         self.committed_work = work
         if not several:

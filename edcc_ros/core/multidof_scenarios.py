@@ -429,14 +429,21 @@ EMULATED_ND_SCENARIOS = tuple(name for name, s in NDOF_SCENARIOS.items()
                               if s.device == 'cartesian')
 
 
+#: The encoder resolution an emulated axis gets when the scenario's device has exact
+#: positions [m]. Quantization alone moves the measured energy by up to about |f| q per
+#: sample, 6e-5 J at 1 um under a 60 N impact, which is more than the 1e-4 J the N-DOF
+#: passivation is asked to hold (docs/multidof-graph.md, "On the emulator").
+EMULATED_RESOLUTION = 1e-7
+
+
 def device_conversions(scenario: NdScenario) -> list[JointConversion]:
     """The encoder and amplifier of each axis of ``scenario``'s device, as the emulator
-    builds them and the driver must convert with: the axis's encoder resolution (1 um if it
-    has none) and effort limit (10 N if none), by
+    builds them and the driver must convert with: the axis's encoder resolution
+    (:data:`EMULATED_RESOLUTION` if it has none) and effort limit (10 N if none), by
     :func:`~edcc_ros.core.device.conversion.conversion_for`."""
     out = []
     for loop in scenario.make_device().loops:
-        resolution = loop.resolution if loop.resolution > 0 else 1e-6
+        resolution = loop.resolution if loop.resolution > 0 else EMULATED_RESOLUTION
         max_effort = loop.max_effort if math.isfinite(loop.max_effort) else 10.0
         out.append(conversion_for(resolution, max_effort))
     return out

@@ -471,8 +471,9 @@ def nd_scenario_emulator(scenario: str, *, link: str | None = None, watchdog_ms:
     """The emulator of an N-DOF scenario's Cartesian device, with the scenario's hand (its
     set-point path and push act on the axes, as the 1-DOF scenario's human does).
 
-    Each axis gets the scenario's encoder resolution (1 um if it has none) and effort limit
-    (10 N if none). The planar arm is not emulated: its hand acts through the Jacobian of
+    Each axis gets the scenario's encoder resolution (0.1 um if it has none:
+    :data:`~edcc_ros.core.multidof_scenarios.EMULATED_RESOLUTION`) and effort limit (10 N if
+    none). The planar arm is not emulated: its hand acts through the Jacobian of
     the whole arm, which the per-axis device loops here do not have.
     """
     sc = get_nd_scenario(scenario)

@@ -21,6 +21,9 @@ kept); ``variant`` is fixed at start. ``edcc_normal`` uses the task-space guards
 joint-space ones (``joint_*``). The N-DOF core observes and answers in one step: a sample
 not answered in time (real time) is observed when the next one arrives, with the
 environment's previous answer (its energy term is exact; only the memory key is stale).
+``command_delay`` and ``unanswered`` are as with one joint (timed commands of
+``device_driver``): the prediction spans the D forces in flight, and an unanswered sample's
+interval is predicted as ``unanswered`` says.
 """
 
 from __future__ import annotations
@@ -163,7 +166,7 @@ class PassivationNode(GraphNode):
                                      *self._make_nd_guards(v), v['memory_resolution'],
                                      v['memory_capacity'],
                                      [float(i) for i in v['joint_inertia']] if model else None,
-                                     v['prediction'])
+                                     v['prediction'], v['command_delay'], v['unanswered'])
         self._width = contact_width(n, faces)
         # The last joint state observed and the last environment answer, copied (a reused
         # message object may change under a reference): a sample left unanswered is
@@ -201,8 +204,8 @@ class PassivationNode(GraphNode):
                          unlimited_if_zero(v['joint_max_damping'])))
 
     #: 1-DOF options the N-joint controller does not have, with their neutral value.
-    _ONE_DOF_ONLY = {'command_delay': 0, 'max_effort': 0.0, 'unanswered': 'hold',
-                     'encoder_resolution': 0.0, 'velocity_cutoff_hz': 0.0}
+    _ONE_DOF_ONLY = {'max_effort': 0.0, 'encoder_resolution': 0.0,
+                     'velocity_cutoff_hz': 0.0}
 
     def _validate_nd(self, name: str, value: Any, pending: dict[str, Any]) -> None:
         if name in self._ONE_DOF_ONLY and value != self._ONE_DOF_ONLY[name]:
@@ -366,6 +369,8 @@ class PassivationNode(GraphNode):
             # the exact work the device reported), with the environment's last answer.
             nd.step(self._nd_q, self._nd_qd, self._nd_fc, self._nd_applied, self._nd_ref,
                     self._nd_contact)
+            # Its force is never sent: with timed commands its interval gets zero.
+            nd.mark_unanswered()
             self.unanswered += 1
         q, qd, applied = self._nd_q, self._nd_qd, self._nd_applied
         pos, vel, eff = msg.position, msg.velocity, msg.effort

@@ -239,22 +239,28 @@ def nd_scenario_parameters(scenario: NdScenario, method: str, variant: str = 'di
     return {'sim_device': device, 'virtual_environment': env, 'passivation': pas}
 
 
-def use_nd_emulator(params: dict[str, dict[str, Any]], scenario: NdScenario, port: str) -> None:
+def use_nd_emulator(params: dict[str, dict[str, Any]], scenario: NdScenario, port: str,
+                    command_delay: int = HARDWARE_COMMAND_DELAY) -> None:
     """Point ``params`` (from :func:`nd_scenario_parameters`) at ``device_driver`` on ``port``,
     talking to the emulated N-axis Cartesian device of ``scenario``
     (:func:`~edcc_ros.drivers.emulator.nd_scenario_emulator`).
 
     The driver gets the joints of the graph and each axis's conversion as the emulator builds
-    it, enables at connection, and holds commands (``command_delay`` 0): the N-DOF passivation
-    observes and answers one sample at a time and has no prediction across a delay, so a
-    command late for its interval leaves the previous one acting (which the next sample's
-    observation accounts for exactly, from the efforts the device reports).
+    it, and enables at connection. With ``command_delay`` D >= 1 (the default, as a 1-DOF
+    device has it) it sends timed commands (protocol version 3 carries ``apply_at``): the
+    answer to sample k acts over exactly [k+D, k+D+1], and the passivation predicts across
+    that D with ``unanswered: zero``. With D = 0 the device holds the newest command, and
+    one sample of delay the passivation does not know makes the stiff wall active
+    (docs/multidof-graph.md, "On the emulator").
     """
     sim = params['sim_device']
     conversions = device_conversions(scenario)
+    pas = params['passivation']
+    pas['command_delay'] = command_delay
+    pas['unanswered'] = 'zero' if command_delay else 'hold'
     driver: dict[str, Any] = {
         'port': port, 'auto_enable': True, 'rate_hz': sim['rate_hz'],
-        'joint_names': list(sim['joint_names']), 'command_delay': 0,
+        'joint_names': list(sim['joint_names']), 'command_delay': command_delay,
         'pulses_per_rev_per_joint': [c.pulses_per_rev for c in conversions],
         'decoding_per_joint': [c.decoding for c in conversions],
         'transmission_ratio_per_joint': [c.transmission_ratio for c in conversions],

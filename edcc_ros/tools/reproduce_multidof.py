@@ -85,7 +85,8 @@ def summary(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
 def configure(sc: NdScenario, max_damping: float | None = None,
               stiffness: float | None = None, velocity_threshold: float | None = None,
               hand_damping: float | None = None, max_force: float | None = None,
-              joint_max_force: float | None = None) -> NdScenario:
+              joint_max_force: float | None = None,
+              resolution: float | None = None) -> NdScenario:
     """``sc`` with the command line's overrides (None keeps the scenario's value)."""
     if joint_max_force is not None and sc.joint_guards is not None:
         sc = replace(sc, joint_guards=replace(sc.joint_guards, max_force=joint_max_force))
@@ -101,6 +102,8 @@ def configure(sc: NdScenario, max_damping: float | None = None,
         sc = replace(sc, environment_params={**sc.environment_params, 'stiffness': stiffness})
     if hand_damping is not None:
         sc = replace(sc, hand_damping=hand_damping)
+    if resolution is not None:
+        sc = replace(sc, device_params={**sc.device_params, 'resolution': resolution})
     return sc
 
 
@@ -110,7 +113,8 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         velocity_threshold: float | None = None, prediction: str | None = None,
         hand_damping: float | None = None, held_out: int = 0,
         seed: int = 0, max_force: float | None = None, stiff: bool = False,
-        joint_max_force: float | None = None) -> dict[str, Any]:
+        joint_max_force: float | None = None, command_delay: int = 0,
+        resolution: float | None = None) -> dict[str, Any]:
     """Run ``scenarios`` (or, with ``held_out`` > 0, that many held-out scenarios drawn
     with ``seed`` instead) with ``methods``, at the stiff settings if ``stiff``; write
     figures and metrics.json into ``out``."""
@@ -124,8 +128,9 @@ def run(out: Path, scenarios: Sequence[str], methods: Sequence[str],
         name = base.name
         print(f'[{i + 1}/{len(chosen)}] {name}', file=sys.stderr, flush=True)
         sc = configure(base, max_damping, stiffness, velocity_threshold, hand_damping,
-                       max_force, joint_max_force)
-        runs = {m: simulate_nd(sc, m, prediction=prediction) for m in methods}
+                       max_force, joint_max_force, resolution)
+        runs = {m: simulate_nd(sc, m, prediction=prediction, command_delay=command_delay)
+                for m in methods}
         metrics[name] = {m: nd_metrics(tr) for m, tr in runs.items()}
         if figures:
             write_nd_figures(out, name, runs)
@@ -170,14 +175,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help='instead of the scenarios, COUNT held-out planes and corners with '
                     'seeded random normals, stiffnesses and slide speeds (1..10000)')
     ap.add_argument('--seed', type=int, default=0, help='seed of --held-out')
+    ap.add_argument('--command-delay', type=int, default=0, metavar='D',
+                    help='the force of sample k acts over [k+D, k+D+1] (timed commands, all '
+                    'in time) and the controller predicts across D (0..100)')
+    ap.add_argument('--resolution', type=float, default=None, metavar='m',
+                    help="override every scenario's encoder resolution (>= 0, finite; the "
+                    'arm: rad)')
     args = ap.parse_args(argv)
+    if not 0 <= args.command_delay <= 100:
+        ap.error(f'--command-delay must be 0..100, got {args.command_delay!r}')
     for flag, value in (('--max-damping', args.max_damping), ('--max-force', args.max_force),
                         ('--joint-max-force', args.joint_max_force)):
         if value is not None and not value > 0.0:
             ap.error(f'{flag} must be > 0, got {value!r}')
     if args.velocity_threshold is not None and not 0.0 <= args.velocity_threshold < float('inf'):
         ap.error(f'--velocity-threshold must be finite and >= 0, got {args.velocity_threshold!r}')
-    for flag, value in (('--stiffness', args.stiffness), ('--hand-damping', args.hand_damping)):
+    for flag, value in (('--stiffness', args.stiffness), ('--hand-damping', args.hand_damping),
+                        ('--resolution', args.resolution)):
         if value is not None and not 0.0 <= value < float('inf'):
             ap.error(f'{flag} must be finite and >= 0, got {value!r}')
     if not 0 <= args.held_out <= 10_000:
@@ -189,7 +203,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               velocity_threshold=args.velocity_threshold, prediction=args.prediction,
               hand_damping=args.hand_damping, held_out=args.held_out, seed=args.seed,
               max_force=args.max_force, stiff=args.stiff,
-              joint_max_force=args.joint_max_force)
+              joint_max_force=args.joint_max_force, command_delay=args.command_delay,
+              resolution=args.resolution)
     print(table(doc['scenarios']))
     print()
     print(summary(doc['scenarios']))
