@@ -112,9 +112,6 @@ def test_the_forces_in_flight_are_what_was_sent():
         if k == 2:
             pas.mark_unanswered()          # 'hold': the device keeps the force before it
             sent[-1] = sent[-2]
-        if k == 3:
-            pas.commit([9.0, 8.0])         # another controller's force went out
-            sent[-1] = [9.0, 8.0]
     # Slot 0 acts next (sample 4), then slot 1: the forces of samples 2 and 3.
     assert pas._in_flight == [sent[2], sent[3]]
     with pytest.raises(ParameterError, match='command_delay'):
@@ -175,13 +172,12 @@ def test_stages_equal_the_offline_loop_with_a_delay_bit_for_bit(name, method):
     assert np.array_equal(got['force'][:k], ref.force)
 
 
-def test_after_a_switch_every_controller_predicts_with_the_forces_sent():
+def test_after_a_switch_the_controller_predicts_with_the_forces_sent():
     got = staged('wall_3d_slide', 'tdpa', 2, (1500, 'edcc'))
-    stage = got['stage']
-    flights = [p._in_flight for p in stage.methods.values()]
-    assert all(f == flights[0] for f in flights)
+    controller = got['stage'].controller
+    assert controller.method == 'edcc_normal'
     sent = got['force'][-2:]
-    assert sorted(map(list, sent)) == sorted(flights[0])
+    assert sorted(map(list, sent)) == sorted(controller._in_flight)
 
 
 @pytest.mark.parametrize('method', ['tdpa', 'edcc_normal'])

@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from edcc_ros.core.multidof import NDOF_METHODS
+from edcc_ros.core.memory import ErrorEnergyMemory
+from edcc_ros.core.multidof import MultiDofPassivator, NDOF_METHODS
 from edcc_ros.core.multidof_graph import (contact_width, joint_reference, make_kinematics,
                                           make_nd_device, nd_method, nd_state_fields,
                                           NdDeviceLoop, NdEnvironmentStage,
@@ -21,7 +22,8 @@ from edcc_ros.core.multidof_scenarios import get_nd_scenario, NDOF_SCENARIOS, si
 from edcc_ros.core.validation import ParameterError
 
 
-def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dict[str, np.ndarray]:
+def staged(name: str, method: str, switch: tuple[int, str] | None = None,
+           switch_back: tuple[int, str] | None = None) -> dict:
     """The scenario through the three stages, as the lockstep graph runs it."""
     sc = get_nd_scenario(name)
     p = sc.device_params
@@ -39,10 +41,11 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dic
                              sc.joint_guards, inertia=sc.inertia(), prediction=sc.prediction)
     effort = [0.0] * joints
     applied_prev = [0.0] * joints
-    energy, force = [], []
+    energy, force, q_log, applied_log, depth_log = [], [], [], [], []
     for k in range(sc.steps):
-        if switch is not None and k == switch[0]:
-            pas.set_method(switch[1])
+        for change in (switch, switch_back):
+            if change is not None and k == change[0]:
+                pas.set_method(change[1])
         device.tick()
         q, qd = device.read()
         assert stage.evaluate(q, qd)
@@ -57,7 +60,11 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None) -> dic
             applied_prev[j] = -applied[j]
         energy.append(pas.energy)
         force.append(list(f))
-    return {'energy': np.array(energy), 'force': np.array(force)}
+        q_log.append(list(q))
+        applied_log.append(list(applied_prev))
+        depth_log.append(stage.contact[0])
+    return {'energy': np.array(energy), 'force': np.array(force), 'q': np.array(q_log),
+            'applied': np.array(applied_log), 'depth': np.array(depth_log), 'stage': pas}
 
 
 @pytest.mark.parametrize('name', sorted(NDOF_SCENARIOS))
@@ -80,6 +87,46 @@ def test_a_switch_keeps_the_energy_and_acts_at_the_next_sample() -> None:
     assert np.array_equal(base['force'][:k], switched['force'][:k])
     # After the switch the commands differ (edcc_normal does not brake the slide as TDPA).
     assert not np.array_equal(base['force'][k:], switched['force'][k:])
+
+
+def test_one_controller_keeps_every_methods_state_on_the_true_trajectory() -> None:
+    """EDCC-normal applied, TDPA from sample 1000, EDCC-normal again from 1800: the memory
+    and energies a switch back finds are those of the interaction the device had."""
+    got = staged('wall_3d_slide', 'edcc', (1000, 'tdpa'), (1800, 'edcc'))
+    pas = got['stage'].controller
+    assert pas.method == 'edcc_normal'
+    # One face: its energy is the observer's, sample by sample summed the same way.
+    assert pas.face_energy[0] == pas.energy == got['energy'][-1]
+    # Its memory is what recording (-p, E) at every sample gives, whoever was applied.
+    mem = ErrorEnergyMemory()
+    for p, e in zip(got['depth'], got['energy']):
+        mem.record(-p, e)
+    assert mem.entries == pas.memories[0].entries
+    keys = np.linspace(-3e-3, 0.1, 400)
+    np.testing.assert_array_equal([mem.lookup(e) for e in keys],
+                                  [pas.memories[0].lookup(e) for e in keys])
+    # The per-axis controllers' energies are the work of each joint's applied effort.
+    work = np.sum(got['applied'][:-1] * np.diff(got['q'], axis=0), axis=0)
+    np.testing.assert_allclose(pas.axis_energy, work, rtol=0, atol=1e-12)
+    assert sum(pas.axis_energy) == pytest.approx(pas.energy, abs=1e-12)
+
+
+def test_with_two_faces_the_face_energies_still_sum_to_the_observer_across_switches() -> None:
+    got = staged('corner_3d', 'edcc', (900, 'tdpa'), (1700, 'edcc'))
+    pas = got['stage'].controller
+    assert sum(pas.face_energy) == pytest.approx(pas.energy, abs=1e-12)
+    assert all(m.entries > 1 for m in pas.memories)
+
+
+def test_the_counters_count_what_was_applied() -> None:
+    ref = simulate_nd(get_nd_scenario('corner_3d'), 'tdpa')
+    counts = staged('corner_3d', 'tdpa')['stage'].counts
+    assert counts == {'velocity_guard_count': ref.counters['velocity_guard'],
+                      'force_guard_count': ref.counters['force_guard'],
+                      'damping_guard_count': ref.counters['damping_guard'],
+                      'passivation_count': ref.counters['passivation']}
+    with pytest.raises(ParameterError, match='switchable'):
+        MultiDofPassivator(1e-3, 3, 'tdpa').set_method('edcc_normal')
 
 
 def test_layouts_and_names() -> None:

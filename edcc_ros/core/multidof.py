@@ -175,11 +175,20 @@ class NdMethod(ABC):
     #: normals); False: in joint space (it damps joint velocities).
     task_space_guards: ClassVar[bool] = False
 
+    #: True for a method with a state of its own (memories, energies) that a switchable
+    #: passivator keeps up to date, with :meth:`track`, while another method is applied.
+    tracks: ClassVar[bool] = False
+
     @abstractmethod
     def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
         """Write f_d[k] into ``pas.passivation_force`` (zeroed before the call when
         ``adds_to_fc``), from sample ``s``; ``pas.predicted_displacement`` is the
         displacement predicted without f_d."""
+
+    def track(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        """Sample ``s`` was answered by another method (``pas.force``): update this
+        method's own state as :meth:`control` would have, without acting."""
+        return None
 
 
 #: name -> method class, in registration order (which is the order of :data:`NDOF_METHODS`).
@@ -273,16 +282,34 @@ class NdEdccAxis(NdMethod):
 
     name = 'edcc_axis'
     adds_to_fc = False
+    tracks = True
 
-    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
-        q, qd, fc, applied_prev, reference = s.q, s.qd, s.fc, s.applied_prev, s.reference
+    @staticmethod
+    def _check(pas: MultiDofPassivator, reference: Sequence[float]) -> None:
         if len(reference) != pas.joints:
             raise ParameterError(f'edcc_axis needs a reference for each of the {pas.joints} '
                                  f'joints, got {len(reference)}')
+
+    def track(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        q, reference = s.q, s.reference
+        self._check(pas, reference)
+        for j, p in enumerate(pas.axes):
+            p.observe(q[j], s.applied_prev[j])
+            p.skip(q[j], reference[j], pas.force[j])
+            pas.axis_energy[j] = p.energy
+
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        q, qd, fc, applied_prev, reference = s.q, s.qd, s.fc, s.applied_prev, s.reference
+        self._check(pas, reference)
         engaged = False
         b_max = pas.guards.max_damping
+        velocity_guards = force_guards = 0
         for j, p in enumerate(pas.axes):
+            velocity_guards -= p.velocity_guard_count
+            force_guards -= p.force_guard_count
             f = p.step(q[j], qd[j], reference[j], fc[j], applied_prev[j])
+            velocity_guards += p.velocity_guard_count
+            force_guards += p.force_guard_count
             fd = p.passivation_force
             capped = saturate(fd, b_max * abs(qd[j]))
             if capped != fd:
@@ -293,8 +320,9 @@ class NdEdccAxis(NdMethod):
             pas.passivation_force[j] = fd
             pas.axis_energy[j] = p.energy
             engaged = engaged or fd != 0.0
-        pas.velocity_guard_count = sum(p.velocity_guard_count for p in pas.axes)
-        pas.force_guard_count = sum(p.force_guard_count for p in pas.axes)
+        # Added, not summed over the axes: another method may have counted before a switch.
+        pas.velocity_guard_count += velocity_guards
+        pas.force_guard_count += force_guards
         if engaged:
             pas.passivation_count += 1
 
@@ -306,6 +334,32 @@ class NdEdccNormal(NdMethod):
 
     name = 'edcc_normal'
     task_space_guards = True
+    tracks = True
+
+    def track(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        """Credit and record as :meth:`control` does, with no correction: each face is
+        credited next with the environment's force along it (``alpha_i = 0``), the rest of
+        the applied work going to the deepest face, so the face energies still sum to E."""
+        faces, n = pas.faces, pas.joints
+        depth, face_force = s.depth, s.face_force
+        if len(depth) != faces or len(s.gradient) != faces:
+            raise ParameterError(f'edcc_normal needs depth and gradient for each of its '
+                                 f'{faces} faces, got {len(depth)} and {len(s.gradient)}')
+        several = faces > 1
+        energies = pas.face_energy
+        if not s.first:
+            self._credit(pas, s.work, energies, several)
+        deepest, deepest_p = 0, -math.inf
+        for i in range(faces):
+            p = depth[i]
+            if p > deepest_p:
+                deepest, deepest_p = i, p
+            pas.memories[i].record(-p, energies[i])
+            if several:
+                share, phi = face_force[i], pas._phi_new[i]
+                for j in range(n):
+                    phi[j] = share[j]
+        pas._deepest_prev = deepest
 
     def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
         faces, n = pas.faces, pas.joints
@@ -481,6 +535,10 @@ class MultiDofPassivator:
     :param unanswered: with D >= 1, what the device applies over the interval of a sample
         whose force was not sent (:meth:`mark_unanswered`): ``zero`` (timed commands) or
         ``hold`` (the previous force).
+    :param switchable: keep the state of every method with one (:attr:`NdMethod.tracks`:
+        the per-axis and per-face memories and energies) up to date while another is
+        applied, so that :meth:`set_method` may switch at any sample. Off, a sample costs
+        the applied method alone.
     """
 
     def __init__(self, dt: float, joints: int, method: str = 'edcc_normal',
@@ -488,7 +546,7 @@ class MultiDofPassivator:
                  memory_resolution: float = 0.0, memory_capacity: int = 1_000_000,
                  inertia: Sequence[float] | None = None,
                  prediction: str = 'velocity', command_delay: int = 0,
-                 unanswered: str = 'hold') -> None:
+                 unanswered: str = 'hold', switchable: bool = False) -> None:
         self.dt = positive('time step dt', dt)
         if not 0 <= command_delay <= 100:
             raise ParameterError(f'command_delay must be 0..100 samples, got {command_delay!r}')
@@ -515,9 +573,10 @@ class MultiDofPassivator:
         # W = dt^2 / (2 I): the displacement a unit force held over one sample causes.
         self._w = [dt * dt / (2.0 * i) for i in self.inertia]
         self.guards = guards if guards is not None else NdGuards()
-        self.rule = NDOF_REGISTRY.lookup(self.method)()
-        self._control = self.rule.control
-        self._adds = self.rule.adds_to_fc
+        self.switchable = bool(switchable)
+        self._tracked: tuple[NdMethod, ...] = tuple(
+            cls() for cls in NDOF_REGISTRY.values() if cls.tracks) if switchable else ()
+        self._bind(self.method)
         self._sample = NdSample()
         (self.force, self.passivation_force, self.predicted_displacement, self._direction,
          self.axis_energy) = ([0.0] * n for _ in range(5))
@@ -556,6 +615,28 @@ class MultiDofPassivator:
         self._alpha = [0.0] * m
         self._deepest_prev = 0
         self.reset()
+
+    def _bind(self, method: str) -> None:
+        """Choose the method's rule once, so that a sample pays one call, no lookup."""
+        self.method = method
+        self.rule = NDOF_REGISTRY.lookup(method)()
+        self._control = self.rule.control
+        self._adds = self.rule.adds_to_fc
+        self._others = tuple(r.track for r in self._tracked if r.name != method)
+
+    def set_method(self, method: str, guards: NdGuards | None = None) -> None:
+        """Apply ``method`` from the next sample on, with ``guards`` (None keeps them). Needs
+        ``switchable``: the observer, the delay line and every method's memories and
+        energies carry on (docs/multidof-graph.md, "Switching the method at run time")."""
+        method = choice('N-DOF method', method, nd_method_names())
+        if not self.switchable and method != self.method:
+            raise ParameterError('this passivator was built with switchable=False')
+        if guards is not None:
+            self.guards = guards
+        if method == 'edcc_axis':
+            for p in self.axes:
+                p.set_guards(self.guards.one_dof())
+        self._bind(method)
 
     def reset(self) -> None:
         """Forget the energies and memories, and zero every counter."""
@@ -640,6 +721,8 @@ class MultiDofPassivator:
             force = self.force
             for j in range(n):
                 force[j] = fc[j] + fd[j]
+        for track in self._others:
+            track(self, sample)
         if self.command_delay:
             self._send()
         return self.force
@@ -667,22 +750,10 @@ class MultiDofPassivator:
     def _sync_axes(self, slot: int) -> None:
         """The per-axis controllers predict with what is really in flight (the force
         after the damping cap, or another method's, or nothing)."""
-        if self.method == 'edcc_axis':
+        if self.method == 'edcc_axis' or self.switchable:
             sent = self._in_flight[slot]
             for j, p in enumerate(self.axes):
                 p._in_flight[slot] = sent[j]
-
-    def commit(self, force: Sequence[float]) -> None:
-        """The force actually sent for the last sample was ``force``, not this controller's
-        (another method was applied): it is what acts over [k+D, k+D+1]. No-op with D = 0,
-        where the applied force is all the controller uses."""
-        if not self.command_delay:
-            return
-        slot = (self._slot - 1) % self.command_delay
-        sent = self._in_flight[slot]
-        for j in range(self.joints):
-            sent[j] = force[j]
-        self._sync_axes(slot)
 
     def mark_unanswered(self) -> None:
         """The force of the last sample was not sent: with D >= 1 its interval gets zero

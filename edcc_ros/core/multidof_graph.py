@@ -192,22 +192,26 @@ class NdEnvironmentStage:
 
 
 class NdPassivationStage:
-    """``passivation`` with N joints: every N-DOF method, one of them applied.
+    """``passivation`` with N joints: one switchable N-DOF controller.
 
-    Each method (:data:`edcc_ros.core.multidof.NDOF_METHODS`) runs its own
-    :class:`MultiDofPassivator` on every sample, fed the same joint states and the same
-    applied efforts: their observers are the same exact record of the interaction (the work
-    of the effort the device applied), and each memory is keyed on the true trajectory. A
-    switch (:meth:`set_method`) therefore keeps energy and memories, as the 1-DOF node does,
-    and the next sample is that method's answer. Counters count what was applied: each is
-    the sum, over samples, of the active method's increments.
+    One :class:`MultiDofPassivator` (``switchable``) applies the method in effect. Its
+    observer is the one exact record of the interaction (the work of the effort the device
+    applied), and it keeps the state of the methods with one up to date on every sample,
+    whichever is applied: the per-face memories and energies of ``edcc_normal`` and the
+    per-axis controllers of ``edcc_axis``, each keyed on the true trajectory. A switch
+    (:meth:`set_method`) therefore keeps energy, delay line and memories, as the 1-DOF node
+    does, and the next sample is that method's answer. While another method is applied,
+    ``edcc_normal`` credits each face with the environment's force along it (no correction
+    of its own was sent) and ``edcc_axis``'s axes see the joint efforts really applied, so
+    after a switch back both continue from what the device did. ``tdpa`` and ``none`` have
+    no state beyond the observer. Counters count what was applied: each is the sum, over
+    samples, of the active method's increments.
 
     A method whose rule damps in task space (``edcc_normal``: along the normals) runs with
     ``guards``, the others (``tdpa``, ``edcc_axis``: joint velocities) with ``joint_guards``,
     as :func:`~edcc_ros.core.multidof_scenarios.simulate_nd` does. ``prediction`` and
     ``inertia`` (per joint, for the ``model`` prediction), ``command_delay`` and
-    ``unanswered`` are the core controller's. With a command delay every controller predicts
-    with the forces really sent, the applied method's (:meth:`MultiDofPassivator.commit`).
+    ``unanswered`` are the core controller's.
     """
 
     COUNTERS = ('velocity_guard_count', 'force_guard_count', 'damping_guard_count',
@@ -221,20 +225,15 @@ class NdPassivationStage:
                  unanswered: str = 'hold') -> None:
         self.variant = choice('variant', variant, VARIANTS)
         self.prediction = choice('prediction', prediction, PREDICTIONS)
-        guards = guards if guards is not None else NdGuards()
-        joint_guards = joint_guards if joint_guards is not None else guards
-        self._task_space = {m: NDOF_REGISTRY.lookup(m).task_space_guards for m in NDOF_METHODS}
-        self.methods = {m: MultiDofPassivator(dt, joints, m, self.variant,
-                                              guards if self._task_space[m] else joint_guards,
-                                              faces, memory_resolution, memory_capacity,
-                                              inertia, self.prediction, command_delay,
-                                              unanswered)
-                        for m in NDOF_METHODS}
-        self.command_delay = command_delay
-        self._runs = tuple(self.methods.values())
-        self.joints, self.faces, self.dt = joints, faces, dt
+        self._guards = guards if guards is not None else NdGuards()
+        self._joint_guards = joint_guards if joint_guards is not None else self._guards
         self.method = nd_method(method)
-        self.active = self.methods[self.method]
+        self.controller = MultiDofPassivator(dt, joints, self.method, self.variant,
+                                             self._guards_for(self.method), faces,
+                                             memory_resolution, memory_capacity, inertia,
+                                             self.prediction, command_delay, unanswered,
+                                             switchable=True)
+        self.joints, self.faces, self.dt = joints, faces, dt
         self.counts = dict.fromkeys(self.COUNTERS, 0)
         self._before = [0] * len(self.COUNTERS)
         self.depth = [0.0] * faces
@@ -242,29 +241,40 @@ class NdPassivationStage:
         self.share = [[0.0] * joints for _ in range(faces)]
         self.steps = 0
 
+    def _guards_for(self, method: str) -> NdGuards:
+        task = NDOF_REGISTRY.lookup(method).task_space_guards
+        return self._guards if task else self._joint_guards
+
+    @property
+    def active(self) -> MultiDofPassivator:
+        """The controller (its attributes are the applied method's)."""
+        return self.controller
+
     def set_method(self, method: str) -> None:
         """Apply ``method`` (``edcc``: :data:`DEFAULT_ND_EDCC`) from the next sample on."""
         self.method = nd_method(method)
-        self.active = self.methods[self.method]
+        self.controller.set_method(self.method, self._guards_for(self.method))
 
     def set_guards(self, guards: NdGuards, joint_guards: NdGuards) -> None:
         """New guards from the next sample on (``edcc_normal``: ``guards``; else joint)."""
-        for name, p in self.methods.items():
-            g = guards if self._task_space[name] else joint_guards
-            p.guards = g
-            for axis in p.axes:
-                axis.set_guards(g.one_dof())
+        self._guards, self._joint_guards = guards, joint_guards
+        self.controller.set_method(self.method, self._guards_for(self.method))
+        for axis in self.controller.axes:
+            axis.set_guards(joint_guards.one_dof())
+
+    def reset(self) -> None:
+        """Forget the energy, the memories and the forces in flight (``~/reset``)."""
+        self.controller.reset()
 
     def mark_unanswered(self) -> None:
         """The last sample's force was not sent
         (:meth:`~edcc_ros.core.multidof.MultiDofPassivator.mark_unanswered`)."""
-        for p in self._runs:
-            p.mark_unanswered()
+        self.controller.mark_unanswered()
 
     @property
     def energy(self) -> float:
-        """E[k], the joint-space observer [J] (the same in every method's controller)."""
-        return self.active.energy
+        """E[k], the joint-space observer [J]."""
+        return self.controller.energy
 
     def step(self, q: Sequence[float], qd: Sequence[float], fc: Sequence[float],
              applied_prev: Sequence[float], reference: Sequence[float],
@@ -291,16 +301,10 @@ class NdPassivationStage:
                 g[j] = gj
                 s[j] = fn * gj
             i += n
-        active, before = self.active, self._before
+        active, before = self.controller, self._before
         for c, name in enumerate(self.COUNTERS):
             before[c] = getattr(active, name)
-        for p in self._runs:
-            p.step(q, qd, fc, applied_prev, reference, self.depth, self.gradient, self.share)
-        if self.command_delay:
-            sent = active.force
-            for p in self._runs:
-                if p is not active:
-                    p.commit(sent)
+        active.step(q, qd, fc, applied_prev, reference, self.depth, self.gradient, self.share)
         counts = self.counts
         for c, name in enumerate(self.COUNTERS):
             counts[name] += getattr(active, name) - before[c]

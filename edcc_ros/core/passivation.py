@@ -467,6 +467,17 @@ class Passivator:
             self._answered = False
         return self.energy
 
+    def skip(self, position: float, surface: float, sent: float) -> None:
+        """The last observed sample was answered by another controller, with ``sent``:
+        record the memory at its error as :meth:`control` does, and put ``sent`` in flight,
+        so that a switch to this controller later finds memory and delay line up to date."""
+        self.memory.record(surface - position, self.energy)
+        delay = self.command_delay
+        if delay:
+            self._in_flight[self._slot] = sent
+            self._slot = (self._slot + 1) % delay
+            self._answered = True
+
     def control(self, position: float, velocity: float, surface: float, fc: float) -> float:
         """Eqs. 3-10 for the last observed sample: record, predict, and add f_d.
 

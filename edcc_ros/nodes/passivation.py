@@ -15,12 +15,13 @@ method), and on that first sample the passivation force moves by at most ``max_f
 and the environment's ``faces`` contact faces, with the N-DOF methods (``tdpa``,
 ``edcc_axis``, ``edcc_normal``; ``edcc`` is ``edcc_normal``) of
 :class:`edcc_ros.core.multidof_graph.NdPassivationStage`. ``method`` and the guards switch at
-run time as above (every method's controller runs on every sample, so energy and memories are
-kept); ``variant`` is fixed at start. ``edcc_normal`` uses the task-space guards
-(``velocity_threshold``, ``max_force``, ``max_damping``), ``tdpa`` and ``edcc_axis`` the
-joint-space ones (``joint_*``). The N-DOF core observes and answers in one step: a sample
-not answered in time (real time) is observed when the next one arrives, with the
-environment's previous answer (its energy term is exact; only the memory key is stale).
+run time as above (one controller keeps the observer, the delay line and every method's
+memories on every sample); ``variant`` is fixed at start. ``edcc_normal`` uses the
+task-space guards (``velocity_threshold``, ``max_force``, ``max_damping``), ``tdpa`` and
+``edcc_axis`` the joint-space ones (``joint_*``). The N-DOF core observes and answers in
+one step: a sample not answered in time (real time) is observed when the next one arrives,
+with the environment's previous answer (its energy term is exact; only the memory key is
+stale).
 ``command_delay`` and ``unanswered`` are as with one joint (timed commands of
 ``device_driver``): the prediction spans the D forces in flight, and an unanswered sample's
 interval is predicted as ``unanswered`` says.
@@ -263,8 +264,7 @@ class PassivationNode(GraphNode):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
         if self.nd is not None:
-            for p in self.nd.methods.values():
-                p.reset()
+            self.nd.reset()
         else:
             self.pas.reset()
         response.success = True
@@ -422,7 +422,7 @@ class PassivationNode(GraphNode):
             p[i + 2 * n + j] = fc[j]
         i += 3 * n
         faces = nd.faces
-        face_energy = nd.methods['edcc_normal'].face_energy
+        face_energy = active.face_energy
         reference = active.reference_energy
         for k in range(faces):
             p[i + k] = face_energy[k]
