@@ -13,17 +13,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from edcc_ros.core.multidof import MultiDofPassivator, NdGuards
-from edcc_ros.core.multidof_graph import (joint_reference, make_kinematics, make_nd_device,
-                                          NdDeviceLoop, NdEnvironmentStage,
-                                          NdPassivationStage)
+from edcc_ros.core.multidof import MultiDofPassivator
 from edcc_ros.core.multidof_scenarios import EMULATED_RESOLUTION, get_nd_scenario, simulate_nd
 from edcc_ros.core.validation import ParameterError
+from test_multidof_prediction import run_mass
+from test_multidof_stages import staged as stages_of
 
 DT = 1e-3
-MASS = (0.2, 0.3, 0.25)
 PUSH = (4.0, -2.0, 3.0)
-GUARDS = NdGuards(velocity_threshold=1e-9)
 NORMAL = [c / 3.0 for c in (2.0, 1.0, 2.0)]
 
 
@@ -40,32 +37,8 @@ def plane(stiffness, gain):
 
 def run_delayed(method, prediction, field, delay, told, steps=600, unanswered_every=0):
     """The 3-axis pure mass of test_multidof_prediction.py behind a device that applies
-    each force ``delay`` samples late (zero before the first); the controller is told
-    ``told``. Every ``unanswered_every``-th force is not sent (the interval gets zero)."""
-    pas = MultiDofPassivator(DT, 3, method, 'dissipative', GUARDS, inertia=MASS,
-                             prediction=prediction, command_delay=told, unanswered='zero')
-    x, v = [0.0] * 3, [0.3, -0.1, 0.2]
-    x_prev = [a - b * DT for a, b in zip(x, v)]
-    applied = [0.0] * 3
-    in_flight = [[0.0] * 3 for _ in range(delay)]
-    energies = []
-    for k in range(steps):
-        v_est = [(a - b) / DT for a, b in zip(x, x_prev)]
-        fc, depth, grad = field(x, v_est)
-        f = list(pas.step(x, v_est, fc, applied, (), depth, grad))
-        if unanswered_every and k % unanswered_every == 0:
-            pas.mark_unanswered()
-            f = [0.0] * 3
-        if delay:
-            in_flight[k % delay], f = f, in_flight[k % delay]
-        energies.append(pas.energy)
-        x_prev = list(x)
-        for j in range(3):
-            a = (PUSH[j] - f[j]) / MASS[j]
-            x[j] += v[j] * DT + 0.5 * a * DT * DT
-            v[j] += a * DT
-        applied = f
-    return np.array(energies), pas
+    each force ``delay`` samples late; the controller is told ``told``."""
+    return run_mass(method, prediction, field, steps, PUSH, delay, told, unanswered_every)
 
 
 @pytest.mark.parametrize('delay', [1, 2])
@@ -121,42 +94,9 @@ def test_the_forces_in_flight_are_what_was_sent():
 
 
 def staged(name, method, delay, switch=None):
-    """The scenario through the three stages of the graph, behind a device that applies
-    each command D samples late, as timed commands that all arrive in time do."""
-    sc = get_nd_scenario(name)
-    p = sc.device_params
-    arm = sc.device == 'planar_arm'
-    joints = 2 if arm else sc.task_dim
-    links = (p['l1'], p['l2']) if arm else ()
-    mass = p['inertia'] if arm else (p['mass'],) * joints
-    device = NdDeviceLoop(make_nd_device(
-        sc.device, sc.dt, joints, sc.make_hand(), sc.start_joints(), mass,
-        (p['damping'],) * joints, 0.0, p['max_effort'], links))
-    kin = make_kinematics(sc.device, joints, links)
-    env = sc.make_environment()
-    stage = NdEnvironmentStage(kin, env, joint_reference(kin, env, sc.start, sc.elbow))
-    pas = NdPassivationStage(sc.dt, joints, env.faces, method, 'dissipative', sc.guards,
-                             sc.joint_guards, inertia=sc.inertia(), prediction=sc.prediction,
-                             command_delay=delay, unanswered='zero')
-    in_flight = [[0.0] * joints for _ in range(delay)]
-    applied_prev = [0.0] * joints
-    energy, force = [], []
-    for k in range(sc.steps):
-        if switch is not None and k == switch[0]:
-            pas.set_method(switch[1])
-        device.tick()
-        q, qd = device.read()
-        assert stage.evaluate(q, qd)
-        f = pas.step(q, qd, list(stage.fc), applied_prev, stage.reference, stage.contact)
-        effort = [-v for v in in_flight[k % delay]]
-        in_flight[k % delay] = list(f)
-        assert device.answer(effort, device.index)
-        applied = device.step()
-        for j in range(joints):
-            applied_prev[j] = -applied[j]
-        energy.append(pas.energy)
-        force.append(list(f))
-    return {'energy': np.array(energy), 'force': np.array(force), 'stage': pas}
+    """The scenario through the three stages of the graph (test_multidof_stages.py), behind
+    a device that applies each command ``delay`` samples late."""
+    return stages_of(name, method, switch, delay=delay)
 
 
 @pytest.mark.parametrize('name,method', [('wall_3d_slide', 'tdpa'),

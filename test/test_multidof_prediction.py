@@ -28,20 +28,30 @@ def unit(v):
     return [c / n for c in v]
 
 
-def run_mass(method, prediction, field, steps=400, push=PUSH):
+def run_mass(method, prediction, field, steps=400, push=PUSH, delay=0, told=0,
+             unanswered_every=0):
     """A 3-axis pure mass (exact under the zero-order hold), a constant ``push``, and
     the controller's environment force ``field(x, v_est)``; returns the energies and the
-    controller."""
+    controller. The device applies each force ``delay`` samples late (zero before the
+    first), the controller is told ``told``, and every ``unanswered_every``-th force is not
+    sent (its interval gets zero)."""
+    options = {'command_delay': told, 'unanswered': 'zero'} if told else {}
     pas = MultiDofPassivator(DT, 3, method, 'dissipative', GUARDS, inertia=MASS,
-                             prediction=prediction)
+                             prediction=prediction, **options)
     x, v = [0.0] * 3, [0.3, -0.1, 0.2]
     x_prev = [a - b * DT for a, b in zip(x, v)]
     applied = [0.0] * 3
+    in_flight = [[0.0] * 3 for _ in range(delay)]
     energies = []
-    for _ in range(steps):
+    for k in range(steps):
         v_est = [(a - b) / DT for a, b in zip(x, x_prev)]
         fc, depth, grad = field(x, v_est)
         f = list(pas.step(x, v_est, fc, applied, (), depth, grad))
+        if unanswered_every and k % unanswered_every == 0:
+            pas.mark_unanswered()
+            f = [0.0] * 3
+        if delay:
+            in_flight[k % delay], f = f, in_flight[k % delay]
         energies.append(pas.energy)
         x_prev = list(x)
         for j in range(3):

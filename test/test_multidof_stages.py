@@ -23,8 +23,10 @@ from edcc_ros.core.validation import ParameterError
 
 
 def staged(name: str, method: str, switch: tuple[int, str] | None = None,
-           switch_back: tuple[int, str] | None = None) -> dict:
-    """The scenario through the three stages, as the lockstep graph runs it."""
+           switch_back: tuple[int, str] | None = None, delay: int = 0) -> dict:
+    """The scenario through the three stages, as the lockstep graph runs it; with ``delay``
+    D, behind a device that applies each command D samples late, as timed commands that
+    all arrive in time do."""
     sc = get_nd_scenario(name)
     p = sc.device_params
     arm = sc.device == 'planar_arm'
@@ -38,8 +40,10 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None,
     env = sc.make_environment()
     stage = NdEnvironmentStage(kin, env, joint_reference(kin, env, sc.start, sc.elbow))
     pas = NdPassivationStage(sc.dt, joints, env.faces, method, 'dissipative', sc.guards,
-                             sc.joint_guards, inertia=sc.inertia(), prediction=sc.prediction)
+                             sc.joint_guards, inertia=sc.inertia(), prediction=sc.prediction,
+                             **({'command_delay': delay, 'unanswered': 'zero'} if delay else {}))
     effort = [0.0] * joints
+    in_flight = [[0.0] * joints for _ in range(delay)]
     applied_prev = [0.0] * joints
     energy, force, q_log, applied_log, depth_log = [], [], [], [], []
     for k in range(sc.steps):
@@ -52,8 +56,11 @@ def staged(name: str, method: str, switch: tuple[int, str] | None = None,
         env_effort = [-v for v in stage.fc]        # environment/effort carries -f_c
         fc = [-v for v in env_effort]
         f = pas.step(q, qd, fc, applied_prev, stage.reference, stage.contact)
+        sent = f
+        if delay:
+            sent, in_flight[k % delay] = in_flight[k % delay], list(f)
         for j in range(joints):
-            effort[j] = -f[j]
+            effort[j] = -sent[j]
         assert device.answer(effort, device.index)
         applied = device.step()
         for j in range(joints):

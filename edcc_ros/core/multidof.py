@@ -340,47 +340,44 @@ class NdEdccNormal(NdMethod):
         """Credit and record as :meth:`control` does, with no correction: each face is
         credited next with the environment's force along it (``alpha_i = 0``), the rest of
         the applied work going to the deepest face, so the face energies still sum to E."""
-        faces, n = pas.faces, pas.joints
-        depth, face_force = s.depth, s.face_force
+        deepest, several = self._observe_faces(pas, s)
+        if several:
+            for i in range(pas.faces):
+                share, phi = s.face_force[i], pas._phi_new[i]
+                for j in range(pas.joints):
+                    phi[j] = share[j]
+        pas._deepest_prev = deepest
+
+    def _observe_faces(self, pas: MultiDofPassivator, s: NdSample) -> tuple[int, bool]:
+        """What :meth:`track` and :meth:`control` share: check the contact block, credit
+        the applied work to the faces, and record each face's memory at its depth. Returns
+        the deepest face, and whether there are several."""
+        faces, depth = pas.faces, s.depth
         if len(depth) != faces or len(s.gradient) != faces:
             raise ParameterError(f'edcc_normal needs depth and gradient for each of its '
                                  f'{faces} faces, got {len(depth)} and {len(s.gradient)}')
         several = faces > 1
-        energies = pas.face_energy
-        if not s.first:
-            self._credit(pas, s.work, energies, several)
-        deepest, deepest_p = 0, -math.inf
-        for i in range(faces):
-            p = depth[i]
-            if p > deepest_p:
-                deepest, deepest_p = i, p
-            pas.memories[i].record(-p, energies[i])
-            if several:
-                share, phi = face_force[i], pas._phi_new[i]
-                for j in range(n):
-                    phi[j] = share[j]
-        pas._deepest_prev = deepest
-
-    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
-        faces, n = pas.faces, pas.joints
-        fc, depth, gradient, face_force = s.fc, s.depth, s.gradient, s.face_force
-        if len(depth) != faces or len(gradient) != faces:
-            raise ParameterError(f'edcc_normal needs depth and gradient for each of its '
-                                 f'{faces} faces, got {len(depth)} and {len(gradient)}')
-        several = faces > 1
-        if several and len(face_force) != faces:
+        if several and len(s.face_force) != faces:
             raise ParameterError(f'edcc_normal with {faces} faces needs the force of each')
         energies = pas.face_energy
         if not s.first:
             self._credit(pas, s.work, energies, several)
-        fd = pas.passivation_force
-        alphas = pas._alpha
         deepest, deepest_p = 0, -math.inf
         for i in range(faces):
             p = depth[i]
             if p > deepest_p:
                 deepest, deepest_p = i, p
             pas.memories[i].record(-p, energies[i])
+        return deepest, several
+
+    def control(self, pas: MultiDofPassivator, s: NdSample) -> None:
+        faces, n = pas.faces, pas.joints
+        fc, depth, gradient, face_force = s.fc, s.depth, s.gradient, s.face_force
+        deepest, several = self._observe_faces(pas, s)
+        energies = pas.face_energy
+        fd = pas.passivation_force
+        alphas = pas._alpha
+        for i in range(faces):
             alphas[i] = 0.0
         # A face's correction moves the device along the other faces' normals too (W g_i .
         # g_l != 0 where the normals are not orthogonal in the inertia metric). Under the
@@ -604,10 +601,7 @@ class MultiDofPassivator:
         self._held_phi = [[0.0] * n for _ in range(m)]
         self.predicted_travel = [0.0] * n
         self.face_committed = [0.0] * m
-        self._d = [0.0] * n
-        self._c = [0.0] * n
-        self._a = [0.0] * n
-        self._trend = [0.0] * n
+        self._d, self._c, self._a, self._trend = ([0.0] * n for _ in range(4))
         # The last HAND_TREND_SAMPLES values of c per joint (a ring; slot = the oldest).
         self._hand = [[0.0] * HAND_TREND_SAMPLES for _ in range(n)]
         self._hand_slot = 0
