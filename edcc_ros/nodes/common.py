@@ -188,6 +188,12 @@ class SampleIntake:
             values = get(msg)
             if len(values) != count:
                 return False
+            if count == 1:
+                # One joint: index the value, no iterator (about 30 ns a field, and the
+                # 1-DOF loop checks eight fields a sample).
+                if not isfinite(values[0]):
+                    return False
+                continue
             for value in values:
                 if not isfinite(value):
                     return False

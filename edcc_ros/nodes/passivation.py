@@ -123,7 +123,7 @@ class PassivationNode(GraphNode):
                                       self.joint_name)
         self._env_in = SampleIntake(log, 'environment effort', ('position', 'effort'))
         self._state_ok, self._env_ok = self._joint_in.check, self._env_in.check
-        self._observe, self._answer = self._observe_1, self._control
+        self._answer = self._control
         self._init_streams(v, [self.joint_name], STATE_FIELDS)
 
     def _init_streams(self, v: dict[str, Any], names: list[str],
@@ -183,7 +183,7 @@ class PassivationNode(GraphNode):
                                                                 'velocity'),
                                     widths={'position': n, 'effort': n,
                                             'velocity': self._width}).check
-        self._observe, self._answer = self._observe_nd, self._control_nd
+        self._answer = self._control_nd
         self._init_streams(v, names, nd_state_fields(names, faces))
 
     # -- parameters --------------------------------------------------------------------
@@ -291,8 +291,12 @@ class PassivationNode(GraphNode):
                 return  # not yet: the device will send this sample again
             self._wait_for = 0
         # Every sample is observed, answered or not: the energy is the exact work of the
-        # effort the device applied over each interval it reports.
-        self._observe(msg)
+        # effort the device applied over each interval it reports. One joint: the core's
+        # observe itself, not a hook around it (one call less a sample).
+        if self.nd is None:
+            self.pas.observe(msg.position[0], -msg.effort[0])
+        else:
+            self._observe_nd(msg)
         self.observed += 1
         self._observed_ns = ns
         self._observed = msg
@@ -319,9 +323,6 @@ class PassivationNode(GraphNode):
         elif ns != self._last_ns:
             # The device has reported a newer sample: this answer would come too late.
             self._reject('superseded')
-
-    def _observe_1(self, msg: JointState) -> None:
-        self.pas.observe(msg.position[0], -msg.effort[0])
 
     def _control(self, ns: int, js: JointState, env: JointState) -> None:
         pas = self.pas

@@ -77,6 +77,9 @@ class SimDevice(GraphNode):
         self.device: DeviceLoop | NdDeviceLoop
         with user_values():
             self.device = self._make_nd_device(v) if self.nd else self._make_device(v)
+        #: The device again when it has one joint, else None: the sample's hot path tests
+        #: this once instead of the device's type at every use (isinstance, three a sample).
+        self._one = self.device if isinstance(self.device, DeviceLoop) else None
         self.joint_name: str = v['joint_name']
         self.joint_names: list[str] = ([str(n) for n in v['joint_names']] if self.nd
                                        else [self.joint_name])
@@ -263,37 +266,41 @@ class SimDevice(GraphNode):
 
     def _publish_sample(self) -> None:
         """Begin the next sample and publish it (or end a diverged run)."""
-        device = self.device
-        nd = isinstance(device, NdDeviceLoop)
-        excursion = (device.distance_from_start() if isinstance(device, NdDeviceLoop)
-                     else device.plant.position)
+        device, one = self.device, self._one
+        excursion = one.plant.position if one is not None else self._nd().distance_from_start()
         if not (math.isfinite(excursion) and abs(excursion) <= self._limit):
-            where = (f'tool {excursion!r} m from its start' if nd
-                     else f'position {excursion!r}')
+            where = (f'position {excursion!r}' if one is not None
+                     else f'tool {excursion!r} m from its start')
             self.get_logger().warn(f'{where} beyond divergence_limit: run ended')
             self.diverged = True
             self.finished = True
             return
         msg = self._msg
-        pos, vel, eff = msg.position, msg.velocity, msg.effort
         with self._lock:
             device.tick()
-            if isinstance(device, NdDeviceLoop):
-                y, v = device.read()
-                applied = device.applied
-                for j in range(device.joints):
+            if one is not None:
+                msg.position[0], msg.velocity[0] = one.read()
+                msg.effort[0] = one.applied
+            else:
+                nd = self._nd()
+                y, v = nd.read()
+                applied = nd.applied
+                pos, vel, eff = msg.position, msg.velocity, msg.effort
+                for j in range(nd.joints):
                     pos[j] = y[j]
                     vel[j] = v[j]
                     eff[j] = applied[j]
-            else:
-                pos[0], vel[0] = device.read()
-                eff[0] = device.applied
         ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
         set_stamp(msg.header.stamp, ns)
         with self._lock:
             self._stamps.record(device.index, ns)
         self._pub.publish(msg)
         self._last_publish = time.monotonic()
+
+    def _nd(self) -> NdDeviceLoop:
+        """The device with N joints (only called when it has them)."""
+        assert isinstance(self.device, NdDeviceLoop)
+        return self.device
 
     def _resend(self) -> None:
         if (self.mode == 'lockstep' and not self.finished
