@@ -162,7 +162,8 @@ class SampleIntake:
     that sorts rejections itself. Both allocate nothing.
     """
 
-    __slots__ = ('what', 'rejected', '_names', '_unnamed_ok', '_getters', '_logger', '_log')
+    __slots__ = ('what', 'rejected', '_names', '_unnamed_ok', '_getters', '_ones', '_logger',
+                 '_log')
 
     def __init__(self, logger: RcutilsLogger, what: str, fields: Sequence[str],
                  joints: str | Sequence[str] | None = None, *, unnamed_ok: bool = False,
@@ -175,6 +176,10 @@ class SampleIntake:
         count = 1 if names is None else len(names)
         widths = widths or {}
         self._getters = tuple((attrgetter(f), widths.get(f, count)) for f in fields)
+        # Every field one value (one joint): check() indexes it, no width and no iterator
+        # (about 30 ns a field; the 1-DOF loop checks eight fields a sample).
+        self._ones = (tuple(get for get, _ in self._getters)
+                      if all(width == 1 for _, width in self._getters) else None)
         self._logger = logger
         self._log = Throttle(1.0)
 
@@ -184,16 +189,17 @@ class SampleIntake:
         if names is not None and msg.name != names and (msg.name or not self._unnamed_ok):
             return False
         isfinite = math.isfinite
+        ones = self._ones
+        if ones is not None:
+            for get in ones:
+                values = get(msg)
+                if len(values) != 1 or not isfinite(values[0]):
+                    return False
+            return True
         for get, count in self._getters:
             values = get(msg)
             if len(values) != count:
                 return False
-            if count == 1:
-                # One joint: index the value, no iterator (about 30 ns a field, and the
-                # 1-DOF loop checks eight fields a sample).
-                if not isfinite(values[0]):
-                    return False
-                continue
             for value in values:
                 if not isfinite(value):
                     return False

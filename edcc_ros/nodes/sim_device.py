@@ -278,18 +278,13 @@ class SimDevice(GraphNode):
         msg = self._msg
         with self._lock:
             device.tick()
-            if one is not None:
-                msg.position[0], msg.velocity[0] = one.read()
-                msg.effort[0] = one.applied
-            else:
-                nd = self._nd()
-                y, v = nd.read()
-                applied = nd.applied
-                pos, vel, eff = msg.position, msg.velocity, msg.effort
-                for j in range(nd.joints):
-                    pos[j] = y[j]
-                    vel[j] = v[j]
-                    eff[j] = applied[j]
+        # Outside the lock: the encoders and the applied effort are the stepping thread's
+        # alone (a command only sets the newest command).
+        if one is not None:
+            msg.position[0], msg.velocity[0] = one.read()
+            msg.effort[0] = one.applied
+        else:
+            self._read_nd(msg)
         ns = self._sample_ns(device.index) if self.mode == 'lockstep' else time.time_ns()
         set_stamp(msg.header.stamp, ns)
         with self._lock:
@@ -301,6 +296,17 @@ class SimDevice(GraphNode):
         """The device with N joints (only called when it has them)."""
         assert isinstance(self.device, NdDeviceLoop)
         return self.device
+
+    def _read_nd(self, msg: JointState) -> None:
+        """The N joints' encoders, velocities and applied efforts into ``msg``."""
+        nd = self._nd()
+        y, v = nd.read()
+        applied = nd.applied
+        pos, vel, eff = msg.position, msg.velocity, msg.effort
+        for j in range(nd.joints):
+            pos[j] = y[j]
+            vel[j] = v[j]
+            eff[j] = applied[j]
 
     def _resend(self) -> None:
         if (self.mode == 'lockstep' and not self.finished

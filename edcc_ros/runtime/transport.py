@@ -211,18 +211,11 @@ class InProcessPublisher(Publisher):
     #: whether a message nobody reads on DDS may be dropped (volatile: a reader matched
     #: later would not get it anyway)
     _volatile = False
-    #: matched DDS readers, as last asked (:meth:`_dds_readers`), and when to ask again
+    #: matched DDS readers (other processes), as last asked, and when to ask again: at most
+    #: every ``COUNT_REFRESH_NS``, as the question costs about 1 us and a reader is matched
+    #: asynchronously anyway
     _dds_count = 0
     _dds_next = 0
-
-    def _dds_readers(self) -> int:
-        """Matched DDS readers (other processes), asked at most every ``COUNT_REFRESH_NS``:
-        the question costs about 1 us, and a reader is matched asynchronously anyway."""
-        now = time.monotonic_ns()
-        if now >= self._dds_next:
-            self._dds_count = super().get_subscription_count()
-            self._dds_next = now + COUNT_REFRESH_NS
-        return self._dds_count
 
     def publish(self, msg: Any) -> None:
         topic = self._topic
@@ -231,7 +224,12 @@ class InProcessPublisher(Publisher):
             return
         th = _thread
         receivers = topic.receivers
-        if self._dds_readers() or not self._volatile:
+        # The readers' count asked here, not in a method of its own: four calls a sample.
+        now = time.monotonic_ns()
+        if now >= self._dds_next:
+            self._dds_count = super().get_subscription_count()
+            self._dds_next = now + COUNT_REFRESH_NS
+        if self._dds_count or not self._volatile:
             # The DDS copy: a snapshot taken before anyone can change ``msg``, written once
             # this thread's in-process deliveries are done (after the command). None is
             # needed when no reader is matched and none would get it later (volatile).
