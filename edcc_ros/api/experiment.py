@@ -307,14 +307,16 @@ def build_parameters(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The parameters of every node of the run ``args`` describes (pure: no rclpy)."""
     params = default_parameters()
     if getattr(args, 'ndof', False):
-        # N joints: the simulated or emulated device with held commands
-        # (experiment_args.check_dof).
+        # N joints: the simulated device with held commands, or the emulated one with timed
+        # commands (experiment_args.check_dof).
         for node, values in nd_scenario_parameters(get_nd_scenario(args.scenario), args.method,
                                                    args.variant, args.mode,
                                                    args.duration).items():
             params.setdefault(node, {}).update(values)
         if args.device == 'emulator':
-            use_nd_emulator(params, get_nd_scenario(args.scenario), str(args.out / 'device'))
+            use_nd_emulator(params, get_nd_scenario(args.scenario), str(args.out / 'device'),
+                            HARDWARE_COMMAND_DELAY if args.command_delay is None
+                            else args.command_delay)
         return _observers(args, params)
     scenario = get_scenario(args.scenario)
     for node, values in scenario_parameters(scenario, args.method, args.variant,
@@ -363,7 +365,7 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import try_shutdown
     from edcc_ros.runtime import transport
-    from edcc_ros.nodes.common import make_executor
+    from edcc_ros.nodes.common import ack_deadline_from_now, make_executor
     from edcc_ros.runtime.realtime import apply_realtime_priority
     # Loaded now, not when the run ends: reading the bag and printing the table need them, and
     # their import (rosbags' type stores) takes a large part of the 2 s an interrupted run has
@@ -523,9 +525,10 @@ def _run(args: argparse.Namespace, stop: StopSignal) -> tuple[dict[str, Any], st
         # recorder takes all it holds before it closes the bag.
         for n in composed:
             n.on_shutdown()
+        deadline = ack_deadline_from_now()
         for n in composed:
             executor.remove_node(n)
-            n.destroy_node()
+            n.destroy_node(ack_deadline=deadline)
         order = [n for n in procs if n not in ('emulator', 'recorder')] + [
             n for n in ('emulator', 'recorder') if n in procs]
         for name in order:

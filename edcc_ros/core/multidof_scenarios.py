@@ -15,15 +15,17 @@ The closed loop :func:`simulate_nd` runs the 1-DOF loop's one-sample order
 3. the passivation observes E[k] with the joint forces applied over [k-1, k] and returns f[k];
 4. the device applies ``tau[k] = -f[k]`` (saturated per joint) and advances one sample.
 
-The stiff settings are the paper's (docs/conventions.md, Section III set-up): 1 kHz, an
+The scenarios' settings are the paper's (docs/conventions.md, Section III set-up): 1 kHz, an
 18 kN/m wall, a 0.1 kg device (plus 0.1 kg of hand); the hand damps 2 N·s/m, far less than the
 ``K dt / 2 = 9 N·s/m`` a sampled 18 kN/m spring needs to stay passive, so without passivation
-the pressed contact is unstable.
+the pressed contact is unstable. The actuators' limits (100 N, 20 N·m) and the hand's damper
+bound that instability to a limit cycle; :func:`stiff_settings` removes both, so that without
+passivation it diverges (docs/multidof.md, "The stiff settings").
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import random
 from typing import Mapping, Sequence
@@ -388,6 +390,34 @@ def held_out_scenarios(count: int, seed: int = 0) -> list[NdScenario]:
     return out
 
 
+def least_passive_hand_damping(scenario: NdScenario) -> float:
+    """The least hand damping [N·s/m] with which ``scenario``'s hand model feeds no energy
+    in by itself: 0 on the Cartesian device, whose hand is part of each axis's exactly
+    integrated linear plant; on the planar arm, whose hand force is sampled at the start of
+    each sample and held over it through ``J(q)^T``, ``K_h dt / 2``, the negative damping of
+    the hold's half-sample lag (the term of Colgate's bound). Below it the arm's hand alone
+    pumps the joints up, with no wall at all (docs/multidof.md)."""
+    if scenario.device == 'planar_arm':
+        return scenario.hand_stiffness * scenario.dt / 2.0
+    return 0.0
+
+
+def stiff_settings(scenario: NdScenario) -> NdScenario:
+    """``scenario`` at the stiff settings (docs/multidof.md, "The stiff settings"): the same
+    wall, path and guards, but actuators without a limit (as the paper's Section III
+    simulation, and the 1-DOF ``wall_18k``) and the hand's damper down to
+    :func:`least_passive_hand_damping`. The passivation's force caps, which stand for the
+    actuators' limit, go with it. Nothing then bounds the sampled wall's instability: without
+    passivation the tool leaves ``divergence_limit``."""
+    def uncapped(g: NdGuards) -> NdGuards:
+        return replace(g, max_force=math.inf)
+    return replace(scenario, hand_damping=least_passive_hand_damping(scenario),
+                   device_params={**scenario.device_params, 'max_effort': math.inf},
+                   guards=uncapped(scenario.guards),
+                   joint_guards=(None if scenario.joint_guards is None
+                                 else uncapped(scenario.joint_guards)))
+
+
 def get_nd_scenario(name: str) -> NdScenario:
     """Look an N-DOF scenario up by name, with a clear error if unknown."""
     return NDOF_SCENARIOS.lookup(name)
@@ -399,14 +429,21 @@ EMULATED_ND_SCENARIOS = tuple(name for name, s in NDOF_SCENARIOS.items()
                               if s.device == 'cartesian')
 
 
+#: The encoder resolution an emulated axis gets when the scenario's device has exact
+#: positions [m]. Quantization alone moves the measured energy by up to about |f| q per
+#: sample, 6e-5 J at 1 um under a 60 N impact, which is more than the 1e-4 J the N-DOF
+#: passivation is asked to hold (docs/multidof-graph.md, "On the emulator").
+EMULATED_RESOLUTION = 1e-7
+
+
 def device_conversions(scenario: NdScenario) -> list[JointConversion]:
     """The encoder and amplifier of each axis of ``scenario``'s device, as the emulator
-    builds them and the driver must convert with: the axis's encoder resolution (1 um if it
-    has none) and effort limit (10 N if none), by
+    builds them and the driver must convert with: the axis's encoder resolution
+    (:data:`EMULATED_RESOLUTION` if it has none) and effort limit (10 N if none), by
     :func:`~edcc_ros.core.device.conversion.conversion_for`."""
     out = []
     for loop in scenario.make_device().loops:
-        resolution = loop.resolution if loop.resolution > 0 else 1e-6
+        resolution = loop.resolution if loop.resolution > 0 else EMULATED_RESOLUTION
         max_effort = loop.max_effort if math.isfinite(loop.max_effort) else 10.0
         out.append(conversion_for(resolution, max_effort))
     return out
@@ -455,7 +492,7 @@ class NdTrajectory:
 
 def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
                 guards: NdGuards | None = None,
-                prediction: str | None = None) -> NdTrajectory:
+                prediction: str | None = None, command_delay: int = 0) -> NdTrajectory:
     """Run ``scenario`` with a registered N-DOF ``method`` (:func:`nd_method_names`).
 
     The run stops early, flagged ``diverged``, if the tool leaves ``divergence_limit`` [m]
@@ -463,6 +500,8 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
 
     :param guards: instead of the scenario's (``guards`` or ``joint_guards`` by method).
     :param prediction: instead of the scenario's (:data:`edcc_ros.core.multidof.PREDICTIONS`).
+    :param command_delay: D [samples]: f[k] acts over [k+D, k+D+1], as timed commands that
+        all arrive in time (zero before the first); the controller predicts across D.
     """
     rule = NDOF_REGISTRY.lookup(method)
     env = scenario.make_environment()
@@ -474,7 +513,11 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
                   else scenario.joint_guards)
     pas = MultiDofPassivator(scenario.dt, nj, method, variant, guards, faces,
                              inertia=scenario.inertia(),
-                             prediction=prediction or scenario.prediction)
+                             prediction=prediction or scenario.prediction,
+                             command_delay=command_delay,
+                             unanswered='zero' if command_delay else 'hold')
+    # The efforts sent and not yet acting: slot k % D acts over [k, k+1].
+    in_flight = [[0.0] * nj for _ in range(command_delay)]
     reference = scenario.reference_joints(env)
     steps = scenario.steps
     cols = {name: np.zeros((steps, width)) for name, width in (
@@ -513,8 +556,14 @@ def simulate_nd(scenario: NdScenario, method: str, variant: str = 'dissipative',
             for j in range(nj):
                 shares[i][j] = fn * grads[i][j]
         f = pas.step(y, v, fc_joint, applied_prev, reference, contact.depth, grads, shares)
-        for j in range(nj):
-            effort[j] = -f[j]
+        if command_delay:
+            sent = in_flight[k % command_delay]
+            for j in range(nj):
+                effort[j] = -sent[j]
+                sent[j] = f[j]
+        else:
+            for j in range(nj):
+                effort[j] = -f[j]
         applied = device.write(effort)
         for j in range(nj):
             applied_prev[j] = -applied[j]
