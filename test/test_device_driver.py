@@ -194,10 +194,13 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     # device's ticks can run a little late against the wall clock on a shared machine (seen
     # once: 100 ticks took 101.2 ms). From the first unanswered sample: the timeout, one
     # sample for the trip to be seen (it fires at the first sample past it), the device's
-    # count includes that sample, and one for the zero to reach the device. (Counted from the
-    # fresh command's arrival, as before the watchdog waited from the unanswered sample, the
-    # controller's own latency of about a sample stood for the last.)
-    assert ticks <= round(TIMEOUT / DT) + 3
+    # count includes that sample, and the host's round trip for the zero to reach the
+    # device: a sample to the last fresh command, at least one. (Two full suites measured 105
+    # against the former fixed 103, with the host a few samples behind on two shared cores.)
+    round_trip = rec[fresh].tick - (rec[fresh].apply_at - HARDWARE_COMMAND_DELAY)
+    print(f'round trip of the last fresh command: {round_trip} device samples')
+    assert 0 <= round_trip <= HARDWARE_COMMAND_DELAY + 5, round_trip
+    assert ticks <= round(TIMEOUT / DT) + 2 + max(1, round_trip), (ticks, round_trip)
     after = [r for r in rec if r.time > rec[first_zero].time]
     assert not any(active(r) for r in after if r.time < t_reset)
     assert any(active(r) for r in after if r.time > t_reset)
