@@ -5,6 +5,7 @@ driver and the stand-in controller are their own processes, so SIGKILL and SIGIN
 """
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -24,6 +25,7 @@ from graph_helpers import ROOT, RosClient
 
 DT = 1e-3
 TIMEOUT = 0.1           # command watchdog of the watchdog test [s]
+HOST_LAG = 5            # samples the host may trail the device when its watchdog trips
 
 
 @pytest.fixture
@@ -175,8 +177,17 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     emu.send_signal(signal.SIGINT)
     assert emu.wait(timeout=10) == 0
     assert 'Traceback' not in procs.log('driver')
+    # The host's watchdog itself, on its own account: from the first unanswered sample to the
+    # trip, at most the timeout and the sample that sees it pass (measured 100-101 ms in 36
+    # of 36 runs).
+    tripped = re.search(r'a sample unanswered for (\d+) ms', procs.log('driver'))
+    assert tripped and int(tripped.group(1)) <= round(TIMEOUT * 1e3) + 1, tripped
     rec = read_log(tmp_path / 'commands.csv')
-    first_zero = next(i for i, r in enumerate(rec) if r.time > t_kill and not active(r))
+    # The trip the device saw: the last change from torque to zero before the reset. (The
+    # first zero after the kill can be the trip of a host stall a moment before it, which
+    # the diagnostics, published a few times a second, had not reported yet.)
+    first_zero = max(i for i in range(1, len(rec)) if rec[i].time < t_reset
+                     and active(rec[i - 1]) and not active(rec[i]))
     # Fresh commands all differ (the controller steps its effort); re-sent ones repeat it.
     fresh = max(i for i in range(1, first_zero) if rec[i].command != rec[i - 1].command)
     delay = rec[first_zero].time - rec[fresh].time
@@ -194,13 +205,15 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     # device's ticks can run a little late against the wall clock on a shared machine (seen
     # once: 100 ticks took 101.2 ms). From the first unanswered sample: the timeout, one
     # sample for the trip to be seen (it fires at the first sample past it), the device's
-    # count includes that sample, and the host's round trip for the zero to reach the
-    # device: a sample to the last fresh command, at least one. (Two full suites measured 105
-    # against the former fixed 103, with the host a few samples behind on two shared cores.)
+    # count includes that sample, and the zero's way to the device: the host's round trip (a
+    # sample to the last fresh command, at least one) and what the host lags at that moment,
+    # up to HOST_LAG samples on two shared cores (full suites measured 105 and 107 against
+    # the 103 that the timeout, the trip and one sample's round trip make; the host's own
+    # count above was 101 ms each time).
     round_trip = rec[fresh].tick - (rec[fresh].apply_at - HARDWARE_COMMAND_DELAY)
     print(f'round trip of the last fresh command: {round_trip} device samples')
     assert 0 <= round_trip <= HARDWARE_COMMAND_DELAY + 5, round_trip
-    assert ticks <= round(TIMEOUT / DT) + 2 + max(1, round_trip), (ticks, round_trip)
+    assert ticks <= round(TIMEOUT / DT) + 2 + max(1, round_trip) + HOST_LAG, (ticks, round_trip)
     after = [r for r in rec if r.time > rec[first_zero].time]
     assert not any(active(r) for r in after if r.time < t_reset)
     assert any(active(r) for r in after if r.time > t_reset)
