@@ -50,8 +50,11 @@ def test_wall_3d_slide_on_the_emulator_is_passive_with_timed_commands(
     assert gap.max() < 1e-9, gap.max()
     # Timed commands: the command of sample k acts over [k+D, k+D+1], or, when it reached
     # the device after its tick (a host stall), not at all: that interval gets zero.
-    n = len(force) - DELAY
-    acted = applied[DELAY:]
+    # (Not the record's last interval: the run's end cuts it, and what the device reports
+    # for it need not be an answer; one CI run had 24 mN there, every other sample within
+    # the effort's quantization.)
+    n = len(force) - DELAY - 1
+    acted = applied[DELAY:DELAY + n]
     limit = get_nd_scenario('wall_3d_slide').device_params['max_effort']   # saturated there
     on_time = np.all(np.abs(np.clip(force[:n], -limit, limit) - acted) < 1e-2, axis=1)
     missed = np.all(acted == 0.0, axis=1)
