@@ -743,11 +743,12 @@ class MultiDofPassivator:
 
     def _sync_axes(self, slot: int) -> None:
         """The per-axis controllers predict with what is really in flight (the force
-        after the damping cap, or another method's, or nothing)."""
+        after the damping cap, or another method's, or nothing): their delay lines advance
+        with this one, a sample at a time, so slot ``slot`` is their last one too."""
         if self.method == 'edcc_axis' or self.switchable:
             sent = self._in_flight[slot]
             for j, p in enumerate(self.axes):
-                p._in_flight[slot] = sent[j]
+                p.correct_sent(sent[j])
 
     def mark_unanswered(self) -> None:
         """The force of the last sample was not sent: with D >= 1 its interval gets zero

@@ -478,6 +478,13 @@ class Passivator:
             self._slot = (self._slot + 1) % delay
             self._answered = True
 
+    def correct_sent(self, sent: float) -> None:
+        """With a command delay: the force the last sample put in flight is ``sent`` instead
+        (another controller capped or replaced it, or it was not sent), so that the
+        prediction counts what the device will really apply."""
+        if self.command_delay:
+            self._in_flight[(self._slot - 1) % self.command_delay] = sent
+
     def control(self, position: float, velocity: float, surface: float, fc: float) -> float:
         """Eqs. 3-10 for the last observed sample: record, predict, and add f_d.
 
