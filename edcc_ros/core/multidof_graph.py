@@ -235,7 +235,9 @@ class NdPassivationStage:
                                              switchable=True)
         self.joints, self.faces, self.dt = joints, faces, dt
         self.counts = dict.fromkeys(self.COUNTERS, 0)
-        self._before = [0] * len(self.COUNTERS)
+        # What the controller had counted before its last reset: ``counts`` run on across
+        # ``~/reset``, the controller's own counters start again.
+        self._base = [0] * len(self.COUNTERS)
         self.depth = [0.0] * faces
         self.gradient = [[0.0] * joints for _ in range(faces)]
         self.share = [[0.0] * joints for _ in range(faces)]
@@ -264,6 +266,8 @@ class NdPassivationStage:
 
     def reset(self) -> None:
         """Forget the energy, the memories and the forces in flight (``~/reset``)."""
+        for c, name in enumerate(self.COUNTERS):
+            self._base[c] = self.counts[name]
         self.controller.reset()
 
     def mark_unanswered(self) -> None:
@@ -301,13 +305,11 @@ class NdPassivationStage:
                 g[j] = gj
                 s[j] = fn * gj
             i += n
-        active, before = self.controller, self._before
-        for c, name in enumerate(self.COUNTERS):
-            before[c] = getattr(active, name)
+        active, base = self.controller, self._base
         active.step(q, qd, fc, applied_prev, reference, self.depth, self.gradient, self.share)
         counts = self.counts
         for c, name in enumerate(self.COUNTERS):
-            counts[name] += getattr(active, name) - before[c]
+            counts[name] = base[c] + getattr(active, name)
         self.steps += 1
         return active.force
 
