@@ -28,6 +28,20 @@
           <transport_id>edcc_udp_localhost</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
+        <!--
+          Every participant announces itself every 0.5 s instead of Fast DDS's 3 s: a node that
+          starts after its peers' initial announcements is often matched only at their next
+          periodic one, and a one-process-per-node run of 0.3 s took 9.2-9.8 s from start to
+          end with 3 s, 3.9-5.0 s with 0.5 s (docs/performance.md, "Fast DDS transport").
+        -->
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>500000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
       </rtps>
     </participant>
     <!--

@@ -46,6 +46,18 @@ def test_every_writer_heartbeats_at_least_every_100_ms() -> None:
     assert 0.0 < seconds <= 0.1
 
 
+@pytest.mark.unit
+def test_every_participant_announces_itself_at_least_every_half_second() -> None:
+    # With Fast DDS's 3 s a per-node run started up to 3 s later (docs/performance.md).
+    participant, = ET.parse(PROFILE).getroot().iter(f'{NS}participant')
+    period = participant.find(f'{NS}rtps/{NS}builtin/{NS}discovery_config/'
+                              f'{NS}leaseAnnouncement')
+    assert period is not None
+    seconds = int(period.findtext(f'{NS}sec', '0')) + \
+        int(period.findtext(f'{NS}nanosec', '0')) * 1e-9
+    assert 0.0 < seconds <= 0.5
+
+
 @pytest.mark.system
 def test_a_stalled_reader_is_repaired_within_a_fraction_of_the_end_of_run_wait() -> None:
     # Measured: 0.23-0.38 s with the profile's 50 ms heartbeat, 5.8-6.2 s with Fast DDS's

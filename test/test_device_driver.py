@@ -64,8 +64,9 @@ class Procs:
                                             env={**os.environ, **(env or {})})
         return self.procs[name]
 
-    def controller(self, name='controller', effort=0.5):
-        return self.start(name, [str(ROOT / 'test' / 'stand_in_controller.py'), str(effort)])
+    def controller(self, name='controller', effort=0.5, env=None):
+        return self.start(name, [str(ROOT / 'test' / 'stand_in_controller.py'), str(effort)],
+                          env)
 
     def driver(self, port, *params, timeout=0.5):
         args = [str(ROOT / 'scripts' / 'device_driver'), '--ros-args']
@@ -168,7 +169,10 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     wait_for(ros, lambda: int(diag.last['samples']) > s0 + 300, 5, '0.3 s after the trip')
     # Zero until reset: a new controller alone does not bring the torque back.
     n = len(heard)
-    procs.controller('controller2')
+    # The replacement talks UDP only: a process killed with SIGKILL leaves its Fast DDS
+    # shared-memory port behind, and a participant started after it on this host can match and
+    # yet receive nothing (eProsima/Fast-DDS#5469; seen once here: no command in 30 s).
+    procs.controller('controller2', env={'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'})
     wait_for(ros, lambda: len(heard) > n + 300, 30, 'second controller running')
     t_reset, wall_reset = time.monotonic(), time.time()
     resp = ros.call(reset, Trigger.Request())
