@@ -172,8 +172,10 @@ def test_sigkill_of_the_controller_trips_the_watchdog_within_timeout_plus_one_sa
     # The replacement talks UDP only: a process killed with SIGKILL leaves its Fast DDS
     # shared-memory port behind, and a participant started after it on this host can match and
     # yet receive nothing (eProsima/Fast-DDS#5469; seen once here: no command in 30 s).
+    t2 = time.monotonic()
     procs.controller('controller2', env={'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'})
     wait_for(ros, lambda: len(heard) > n + 300, 30, 'second controller running')
+    print(f'second controller: 300 commands {time.monotonic() - t2:.1f} s after its start')
     t_reset, wall_reset = time.monotonic(), time.time()
     resp = ros.call(reset, Trigger.Request())
     assert resp.success and 'command watchdog' in resp.message

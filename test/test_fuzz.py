@@ -6,8 +6,8 @@ NaN, +inf, -inf, 1e300, unknown joint names, stamps of zero, of real samples and
 future; and on effort_command, well-formed commands from a publisher that is not the
 passivation, and malformed ones that claim to come from it. In both layouts the run must end
 normally (exit 0, no traceback in any log), metrics.json must count what each node dropped,
-by topic and reason, no foreign command may have acted on the device, and in the default
-layout (one process) the interaction must stay passive.
+by topic and reason, no foreign command may have acted on the device, and the interaction must
+stay passive.
 """
 
 from __future__ import annotations
@@ -164,13 +164,11 @@ def test_fuzzing_the_loop_topics_is_refused_counted_and_survived(tmp_path, ros, 
             (node, topic, counts)
     assert dropped('sim_device', 'effort_command')['foreign'] > 0
     assert metrics['timing']['finished'] == '1'
-    if layout == 'one_process':
-        # The interaction stayed passive and bounded. Per node, commands cross processes, and
-        # on a loaded machine (the full suite beside this test) late commands alone cost
-        # passivity, fuzz or not (docs/performance.md, "Layouts"): there the claim is the
-        # refusal, not the energy.
-        assert metrics['min_energy_j'] >= -1e-4, metrics['min_energy_j']
-        assert not metrics['diverged']
+    # The interaction stayed passive and bounded. Per node, commands cross processes, and the
+    # fuzz makes some come too late (0.5-1.5 % of them here): the passivation accounts for the
+    # energy each moved by not acting (docs/device-aware.md, "Late commands").
+    assert metrics['min_energy_j'] >= -1e-4, metrics['min_energy_j']
+    assert not metrics['diverged']
     # No foreign command acted on the device: every force applied over an interval is one the
     # passivation commanded (the same, or an earlier one when a command came late) or zero.
     record = RunRecord.load(out / 'record.npz')

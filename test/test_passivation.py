@@ -215,7 +215,7 @@ def test_with_an_effort_limit_the_prediction_uses_the_force_the_actuator_can_app
     dt, v = 1e-3, 0.5
     p = Passivator(dt, 'none', command_delay=1, max_effort=2.0)
     assert p.step(0.0, v, 1.0, 5.0, 0.0) == 2.0          # f_c beyond the limit: clipped
-    p.step(v * dt, v, 1.0, 1.0, 2.0)
+    p.step(v * dt, v, 1.0, 1.0, 0.0)         # D = 1: nothing acted over the first interval
     assert p.predicted_energy == pytest.approx(p.energy + (2.0 + 1.0) * v * dt)
     unlimited = Passivator(dt, 'none', command_delay=1)
     assert unlimited.step(0.0, v, 1.0, 5.0, 0.0) == 5.0   # the paper's controller: no limit
@@ -232,13 +232,14 @@ def test_acceleration_prediction_is_exact_for_constant_acceleration():
         return 0.5 * a * (k * dt) ** 2
     p = Passivator(dt, 'none', command_delay=1, prediction='acceleration')
     for k in range(4):
-        p.step(x(k), (x(k) - x(k - 1)) / dt, 1.0, 2.0, 0.0)   # f = 2 goes in flight
+        # f = 2 goes in flight, and acts one sample later (none acted over [0, 1]).
+        p.step(x(k), (x(k) - x(k - 1)) / dt, 1.0, 2.0, 2.0 if k > 1 else 0.0)
     k = 4
-    p.observe(x(k), 0.0)
+    p.observe(x(k), 2.0)
     p.control(x(k), (x(k) - x(k - 1)) / dt, 1.0, 1.0)
     exact = p.energy + 2.0 * (x(k + 1) - x(k)) + 1.0 * (x(k + 2) - x(k + 1))
     assert p.predicted_energy == pytest.approx(exact, rel=1e-9)
     q = Passivator(dt, 'none', command_delay=1)             # eq. 8: constant velocity
     for k in range(5):
-        q.step(x(k), (x(k) - x(k - 1)) / dt, 1.0, 2.0 if k < 4 else 1.0, 0.0)
+        q.step(x(k), (x(k) - x(k - 1)) / dt, 1.0, 2.0 if k < 4 else 1.0, 2.0 if k > 1 else 0.0)
     assert q.predicted_energy != pytest.approx(exact, rel=1e-3)

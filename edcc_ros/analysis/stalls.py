@@ -10,6 +10,10 @@ applies zero over those intervals. Stalls start at random samples (probability
 It is the model that showed which parts of the passivation must know about the device: its
 delay, its zero for an unanswered sample, its effort limit, and the acceleration over the
 horizon.
+
+With ``late=True`` the host answers every sample, but what it answers during a stall reaches
+the device after its interval (one process per node on a loaded machine): the passivation has
+counted those forces in flight, and the device applies zero instead.
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ class StallResult:
     """Energy at every wall exit, taken ``delay`` samples after it [J]; and more."""
 
     exit_energy: np.ndarray
+    #: the lowest energy of the run [J]
+    min_energy: float
     max_penetration: float
     unanswered: int
     steps: int
@@ -41,7 +47,7 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
                     stall_probability: float = 0.03, stall_length: tuple[int, int] = (1, 6),
                     seed: int = 0, steps: int = 4000, knows_limit: bool = True,
                     prediction: str = 'acceleration',
-                    encoder_resolution: float = 0.0) -> StallResult:
+                    encoder_resolution: float = 0.0, late: bool = False) -> StallResult:
     """One run of ``scenario`` on a timed-command device behind a host that stalls.
 
     :param delay: D >= 1 [samples], the device's and the passivation's ``command_delay``.
@@ -49,6 +55,8 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
         (``max_effort``), as ``use_hardware`` configures it.
     :param prediction: ``'velocity'`` (eq. 8) or ``'acceleration'``.
     :param encoder_resolution: passed to the passivation (docs/device-aware.md); 0 = blind.
+    :param late: the host answers every sample, and what it answers during a stall comes too
+        late: the passivation counts it in flight, the device applies zero.
     """
     if delay < 1:
         raise ParameterError(f'delay must be >= 1 sample (timed commands), got {delay!r}')
@@ -78,7 +86,8 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
             return False
         return True
 
-    tr = closed_loop(device, scenario.make_environment(), pas, steps, answers=answers,
+    tr = closed_loop(device, scenario.make_environment(), pas, steps,
+                     answers=None if late else answers, delivered=answers if late else None,
                      scenario=scenario.name, unit=scenario.unit)
     x, work, surface = tr.position, tr.applied_force, tr.surface
     energy = np.zeros(steps)
@@ -86,4 +95,5 @@ def simulate_stalls(scenario: Scenario, method: str = 'edcc', delay: int = 2,
     inside = x > surface
     exits = (inside[:-1] & ~inside[1:]).nonzero()[0] + 1 + delay
     exits = exits[exits < steps]
-    return StallResult(energy[exits], float(x.max() - surface), unanswered, steps)
+    return StallResult(energy[exits], float(energy.min()), float(x.max() - surface),
+                       unanswered, steps)

@@ -39,6 +39,10 @@ the one sample it acts on. ``d = 0`` is exactly the paper's eq. 8. A sample that
 but not answered (a real-time node fell behind) still occupies its slot: with
 ``unanswered='zero'`` the device applies zero over its interval (``device_driver`` with timed
 commands), with ``'hold'`` the previous force (a device that holds the newest command).
+A force that was sent but did not act (its command reached the device too late) moved the
+observed energy by the *windfall* ``W``, which ``observe`` sums over the contact; ``control``
+then compares the energy as planned, ``E_pred - W``, with the reference, and for ``W < 0``
+keeps ``E_pred >= 0`` (docs/device-aware.md, "Late commands"). Every command in time: W = 0.
 
 Acceleration in the prediction (an extension): with ``prediction='acceleration'`` the d+1
 intervals ahead are predicted at constant acceleration, ``a`` being the second difference of
@@ -320,7 +324,8 @@ class Passivator:
                  'encoder_resolution', 'velocity_cutoff_hz', 'device_rules', '_aware',
                  '_dx_quantum', '_band', '_floor', '_bound', '_encoder_velocity',
                  'band_count', 'bound_count', '_y', '_y_prev', '_surface', '_exit_only',
-                 '_along_exit', '_certain', '_rest_force')
+                 '_along_exit', '_certain', '_rest_force', '_acting', 'windfall', '_idle',
+                 '_x_last')
 
     def __init__(self, dt: float, method: str = 'edcc', variant: str = 'dissipative',
                  guards: Guards | None = None, memory_resolution: float = 0.0,
@@ -400,6 +405,10 @@ class Passivator:
             self._in_flight[i] = 0.0
         self._slot = 0
         self._answered = True
+        self._acting = 0.0
+        self.windfall = 0.0
+        self._idle = 0
+        self._x_last = math.nan
         self._x1 = self._x2 = 0.0
         self._seen = 0
         self.acceleration = 0.0
@@ -447,6 +456,14 @@ class Passivator:
         :returns: E[k] [J].
         """
         self.energy = self.observer.update(position, applied_force_prev)
+        delay = self.command_delay
+        if delay:
+            # The force planned for the interval just reported: the one control() moved out
+            # of the delay line, or, if the last sample went unanswered, the one still there.
+            planned = self._acting if self._answered else self._in_flight[self._slot]
+            if applied_force_prev != planned and self._x_last == self._x_last:
+                self.windfall += (applied_force_prev - planned) * (position - self._x_last)
+            self._x_last = position
         if self._encoder_velocity:
             self._y_prev, self._y = self._y, position
         if self._accelerating:
@@ -455,7 +472,6 @@ class Passivator:
             else:
                 self._seen += 1
             self._x2, self._x1 = self._x1, position
-        delay = self.command_delay
         if delay:
             if not self._answered:
                 # The previous sample got no answer: its slot acts anyway, with zero or the
@@ -474,6 +490,7 @@ class Passivator:
         self.memory.record(surface - position, self.energy)
         delay = self.command_delay
         if delay:
+            self._acting = self._in_flight[self._slot]
             self._in_flight[self._slot] = sent
             self._slot = (self._slot + 1) % delay
             self._answered = True
@@ -528,7 +545,17 @@ class Passivator:
             e_pred = error - power_dt
             e_pred_energy = energy + fc * power_dt
         ref = self._reference(memory, e_pred)
+        windfall = self.windfall
+        if windfall != 0.0:
+            # A planned force the device did not apply (its command came too late) moved the
+            # energy by ``windfall``. The method compares the energy as planned with its
+            # reference: it neither spends what the device left unspent nor catches up, at
+            # once, with what it did not absorb; and never lets the observed energy fall
+            # below zero (docs/device-aware.md, "Late commands").
+            e_pred_energy -= windfall
         violated = self._violated(e_pred_energy, ref, memory.last_revisit)
+        if windfall < 0.0 and e_pred_energy < -windfall and not (violated and ref >= -windfall):
+            ref, violated = -windfall, True
         fd = 0.0
         if violated and self._aware:
             slope = (memory.slope(e_pred) if self._memory_reference and memory.last_revisit
@@ -576,9 +603,15 @@ class Passivator:
         elif f < -limit:
             f = -limit
         if delay:
-            self._in_flight[self._slot] = f
-            self._slot = (self._slot + 1) % delay
+            slot = self._slot
+            self._acting = self._in_flight[slot]
+            self._in_flight[slot] = f
+            self._slot = (slot + 1) % delay
             self._answered = True
+            # Out of contact for the whole delay line: the windfall is settled.
+            self._idle = self._idle + 1 if f == 0.0 and fc == 0.0 else 0
+            if self._idle > delay:
+                self.windfall = 0.0
         return f
 
     def _device_aware_force(self, deficit: float, power_dt: float, slope: float,

@@ -107,7 +107,8 @@ def simulate(scenario: Scenario, method: str, variant: str = 'dissipative',
 
 def closed_loop(device: DeviceLoop, environment: Environment, passivator: Passivator,
                 steps: int, *, divergence_limit: float = math.inf, fine: int = 0,
-                answers: Answers | None = None, after_step: AfterStep | None = None,
+                answers: Answers | None = None, delivered: Answers | None = None,
+                after_step: AfterStep | None = None,
                 scenario: str = '', unit: str = 'm') -> Trajectory:
     """The closed loop (module docstring) for ``steps`` samples, recorded per sample.
 
@@ -117,6 +118,9 @@ def closed_loop(device: DeviceLoop, environment: Environment, passivator: Passiv
     :param fine: if > 0, also record the true position at ``fine`` points inside every sample.
     :param answers: if given, the host answers sample k only where ``answers(k)``: the
         passivation still observes it (eq. 1), and the device gets no command for it.
+    :param delivered: if given, an answer to sample k reaches the device only where
+        ``delivered(k)``: elsewhere it came too late, and the passivation, which sent it,
+        counts it as in flight.
     :param after_step: if given, called after every sample; True ends the run there.
     :param scenario: the name the trajectory carries; ``unit`` its position unit.
     """
@@ -158,7 +162,7 @@ def closed_loop(device: DeviceLoop, environment: Environment, passivator: Passiv
         else:
             fc = f = math.nan
         device.tick()
-        if answered:
+        if answered and (delivered is None or delivered(k)):
             device.answer(-f)
         applied_prev = -device.step()
         times[k] = k * dt
