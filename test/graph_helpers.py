@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import os
 from pathlib import Path
 import subprocess
 import sys
+from typing import Iterator
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,3 +113,17 @@ def install_site(prefix: Path) -> Path:
     """The site-packages of an installed prefix (what ``install/setup.bash`` puts first)."""
     return prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / \
         'site-packages'
+
+
+@contextlib.contextmanager
+def collector_frozen() -> Iterator[None]:
+    """Keep this process's garbage collector off a real-time peer it runs on a thread (the
+    device emulator): a full collection of the suite's heap takes 70-90 ms in the pytest
+    process here (gc callbacks, the first 30 test modules), beyond the driver's 0.1 s link
+    timeout once the machine is loaded; the driver then reconnects disabled and no torque
+    flows (seen in one CI run). Frozen, a collection scans only what the test allocates."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()

@@ -22,7 +22,7 @@ from edcc_ros.core.scenarios import get_scenario
 from edcc_ros.runtime.graph import HARDWARE_COMMAND_DELAY
 from edcc_ros.nodes.common import DIAGNOSTICS_QOS, REALTIME_QOS
 from edcc_ros.drivers.emulator import CommandRecord, DeviceEmulator
-from graph_helpers import ROOT, RosClient
+from graph_helpers import collector_frozen, ROOT, RosClient
 from timing_reference import load_bound
 
 pytestmark = pytest.mark.system
@@ -45,9 +45,10 @@ def emulator(tmp_path):
     emu = DeviceEmulator(sc.make_plant(), conversion_for(sc.resolution, sc.max_effort),
                          link=str(tmp_path / 'device'))
     emu.open_port()
-    emu.start()
-    yield emu
-    emu.stop()
+    with collector_frozen():
+        emu.start()
+        yield emu
+        emu.stop()
 
 
 class Procs:

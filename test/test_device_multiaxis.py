@@ -24,6 +24,7 @@ from edcc_ros.drivers.emulator import (DeviceEmulator, device_energy_n, driver_p
                                        nd_scenario_emulator)
 from edcc_ros.drivers.serial_backend import SerialBackend, to_wire
 import pytest
+from graph_helpers import collector_frozen
 from serial_fakes import FakePort
 
 
@@ -293,92 +294,93 @@ def test_three_axes_over_a_pty_timed_commands_and_watchdogs_zero_every_axis(tmp_
                                                     'stiffness': 1000.0})
     emu = nd_scenario_emulator('wall_3d_slide', link=str(tmp_path / 'dev'), watchdog_ms=50)
     emu.open_port()
-    emu.start()
-    backend = SerialBackend(emu.port, handshake_timeout='2.0')
-    delay = 2
-    core = DriverCore(backend, emu.conversions,
-                      DriverConfig(command_delay=delay, auto_enable=True, command_timeout=0.05,
-                                   device_watchdog=0.05))
-    contact = env.new_contact()
-    sent = {}            # seq answered -> wire commands
-    seen = {}            # seq -> (status, wire applied)
-    effort = [0.0, 0.0, 0.0]
-    try:
-        deadline = time.monotonic() + 10.0
-        while len(seen) < 700 and time.monotonic() < deadline:
-            r = core.run_once()
-            if r is None:
-                continue
-            s = backend._dev_sample
-            seen[s.seq] = (s.status, [round(a * COMMAND_FULL_SCALE) for a in s.axis_applied])
-            env.evaluate(r.positions, r.velocities, contact)
-            for j in range(3):
-                effort[j] = -contact.force[j]
-            core.on_command(r.stamp_ns, effort)
-            sent[s.seq] = [to_wire(c.command(e)[0]) for c, e in zip(core.conversions, effort)]
-        assert 'protocol v3, 3 axes' in core.device_description
-        assert emu.limits == [to_wire(c.effort_limit / c.full_scale_effort)
-                              for c in emu.conversions]
-        # The hand pressed into the oblique wall: every axis pushed back.
-        pushed = [max(abs(v[j]) for _, v in seen.values()) for j in range(3)]
-        assert min(pushed) > 100, pushed
-        # Sample k reports [k-1, k], which got the answer to sample k-1-D, or zero (MISSED).
-        checked = exact = 0
-        for k, (status, applied) in seen.items():
-            answered = k - 1 - delay
-            if answered not in sent or k - 1 not in seen:
-                continue
-            checked += 1
-            if applied == sent[answered]:
-                exact += 1
-            else:
-                # Zero: no timed command in time (MISSED), or a host stall tripped the
-                # device's watchdog.
-                assert applied == [0, 0, 0] and status & (STATUS_MISSED | STATUS_WATCHDOG), \
-                    (k, applied, status)
-        # Exercised (at any load: how many were in time depends on it; each that was not is
-        # zero with MISSED, checked above).
-        assert checked > 500 and exact > 0, (exact, checked)
-        assert emu.limited == 0 and emu.rejected == 0
-        # The host goes silent while the motor is energised: the device zeroes every axis.
-        assert any(emu.sample_applied[-3:])
-        trips, host_trips = emu.watchdog_trips, core.device_watchdog_trips
-        silent = time.monotonic() + 2.0
-        while emu.watchdog_trips == trips and time.monotonic() < silent:
-            time.sleep(0.005)
-        assert emu.watchdog_trips == trips + 1
-        tripped = len(emu.sample_counts) // 3
-        while len(emu.sample_counts) // 3 < tripped + 3:
-            time.sleep(0.001)
-        assert list(emu.sample_applied[3 * (tripped + 1):3 * (tripped + 3)]) == [0] * 6
-        # The host wakes up and sees the device's watchdog. Its controller stays silent: the
-        # host's command watchdog latches (a sample unanswered for command_timeout), and
-        # every joint stays at zero, disabled.
-        flagged = []
-        latched = time.monotonic() + 2.0
-        while not core.safety.fault and time.monotonic() < latched:
-            r = core.run_once()
-            if r is not None and backend._dev_sample.status & STATUS_WATCHDOG:
-                flagged.append(list(r.efforts))
-        assert core.device_watchdog_trips == host_trips + 1 and len(flagged) >= 2
-        assert all(e == [0.0, 0.0, 0.0] for e in flagged[1:])
-        assert core.safety.fault.startswith('command watchdog')
-        after = 0
-        while after < 5 and time.monotonic() < latched + 2.0:
-            r = core.run_once()
-            if r is not None:
-                after += 1
-                assert r.efforts == [0.0] * 3
-                assert not backend._dev_sample.status & STATUS_ENABLED
-        assert after == 5
-        _, energy = device_energy_n(emu)
-        assert len(energy) == len(emu.sample_counts) // 3 and all(map(math.isfinite, energy))
-        params = driver_parameters(emu)
-        assert params['joint_names'] == "['x','y','z']"
-        assert params['max_effort_per_joint'].count(',') == 2
-    finally:
-        core.shutdown()
-        emu.stop()
+    with collector_frozen():
+        emu.start()
+        backend = SerialBackend(emu.port, handshake_timeout='2.0')
+        delay = 2
+        core = DriverCore(backend, emu.conversions,
+                          DriverConfig(command_delay=delay, auto_enable=True, command_timeout=0.05,
+                                       device_watchdog=0.05))
+        contact = env.new_contact()
+        sent = {}            # seq answered -> wire commands
+        seen = {}            # seq -> (status, wire applied)
+        effort = [0.0, 0.0, 0.0]
+        try:
+            deadline = time.monotonic() + 10.0
+            while len(seen) < 700 and time.monotonic() < deadline:
+                r = core.run_once()
+                if r is None:
+                    continue
+                s = backend._dev_sample
+                seen[s.seq] = (s.status, [round(a * COMMAND_FULL_SCALE) for a in s.axis_applied])
+                env.evaluate(r.positions, r.velocities, contact)
+                for j in range(3):
+                    effort[j] = -contact.force[j]
+                core.on_command(r.stamp_ns, effort)
+                sent[s.seq] = [to_wire(c.command(e)[0]) for c, e in zip(core.conversions, effort)]
+            assert 'protocol v3, 3 axes' in core.device_description
+            assert emu.limits == [to_wire(c.effort_limit / c.full_scale_effort)
+                                  for c in emu.conversions]
+            # The hand pressed into the oblique wall: every axis pushed back.
+            pushed = [max(abs(v[j]) for _, v in seen.values()) for j in range(3)]
+            assert min(pushed) > 100, pushed
+            # Sample k reports [k-1, k], which got the answer to sample k-1-D, or zero (MISSED).
+            checked = exact = 0
+            for k, (status, applied) in seen.items():
+                answered = k - 1 - delay
+                if answered not in sent or k - 1 not in seen:
+                    continue
+                checked += 1
+                if applied == sent[answered]:
+                    exact += 1
+                else:
+                    # Zero: no timed command in time (MISSED), or a host stall tripped the
+                    # device's watchdog.
+                    assert applied == [0, 0, 0] and status & (STATUS_MISSED | STATUS_WATCHDOG), \
+                        (k, applied, status)
+            # Exercised (at any load: how many were in time depends on it; each that was not is
+            # zero with MISSED, checked above).
+            assert checked > 500 and exact > 0, (exact, checked)
+            assert emu.limited == 0 and emu.rejected == 0
+            # The host goes silent while the motor is energised: the device zeroes every axis.
+            assert any(emu.sample_applied[-3:])
+            trips, host_trips = emu.watchdog_trips, core.device_watchdog_trips
+            silent = time.monotonic() + 2.0
+            while emu.watchdog_trips == trips and time.monotonic() < silent:
+                time.sleep(0.005)
+            assert emu.watchdog_trips == trips + 1
+            tripped = len(emu.sample_counts) // 3
+            while len(emu.sample_counts) // 3 < tripped + 3:
+                time.sleep(0.001)
+            assert list(emu.sample_applied[3 * (tripped + 1):3 * (tripped + 3)]) == [0] * 6
+            # The host wakes up and sees the device's watchdog. Its controller stays silent: the
+            # host's command watchdog latches (a sample unanswered for command_timeout), and
+            # every joint stays at zero, disabled.
+            flagged = []
+            latched = time.monotonic() + 2.0
+            while not core.safety.fault and time.monotonic() < latched:
+                r = core.run_once()
+                if r is not None and backend._dev_sample.status & STATUS_WATCHDOG:
+                    flagged.append(list(r.efforts))
+            assert core.device_watchdog_trips == host_trips + 1 and len(flagged) >= 2
+            assert all(e == [0.0, 0.0, 0.0] for e in flagged[1:])
+            assert core.safety.fault.startswith('command watchdog')
+            after = 0
+            while after < 5 and time.monotonic() < latched + 2.0:
+                r = core.run_once()
+                if r is not None:
+                    after += 1
+                    assert r.efforts == [0.0] * 3
+                    assert not backend._dev_sample.status & STATUS_ENABLED
+            assert after == 5
+            _, energy = device_energy_n(emu)
+            assert len(energy) == len(emu.sample_counts) // 3 and all(map(math.isfinite, energy))
+            params = driver_parameters(emu)
+            assert params['joint_names'] == "['x','y','z']"
+            assert params['max_effort_per_joint'].count(',') == 2
+        finally:
+            core.shutdown()
+            emu.stop()
     # The session ended with zero on every axis and a GOODBYE.
     assert not any(emu.sample_applied[-3:])
     assert [r.command for r in emu.commands()[-1:]] == [0] and not emu._streaming
