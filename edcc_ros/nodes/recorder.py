@@ -106,6 +106,8 @@ class _Topic:
     qos: list[Qos] = field(default_factory=list)
     conn: Connection | None = None
     count: int = 0
+    #: messages made durable by the last flush (what a SIGKILL now cannot lose)
+    durable: int = 0
     subscribed: bool = False
 
 
@@ -279,6 +281,8 @@ class Recorder(GraphNode):
             storage.bio.flush()
         elif hasattr(storage, 'conn'):
             storage.conn.commit()
+        for t in self._topics.values():
+            t.durable = t.count
         p = self._params.values
         if self._split and not self._sources_unanswered():
             size = os.path.getsize(storage.path)
@@ -528,6 +532,7 @@ class Recorder(GraphNode):
             return
         values: dict[str, object] = {'bag': self._bag_path()}
         values.update((f'messages {t.name}', t.count) for t in self._topics.values())
+        values.update((f'durable {t.name}', t.durable) for t in self._topics.values())
         values['parameters of'] = ','.join(
             sorted(s.name for s in self._snapshots.values() if s.done))
         self._status_pub.publish(diagnostics(self, self.get_fully_qualified_name(),
