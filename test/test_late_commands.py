@@ -45,6 +45,23 @@ def test_the_windfall_is_settled_once_the_delay_line_is_empty():
     assert pas.windfall == 0.0
 
 
+def test_without_passivation_a_late_command_adds_no_force():
+    """The floor E_pred >= 0 is a passivating method's: 'none' passes f_c through whatever the
+    windfall, where TDPA, told the same, adds f_d."""
+    forces = {}
+    for method in ('none', 'tdpa'):
+        pas = Passivator(DT, method, command_delay=1, unanswered='zero')
+        pas.observe(0.100, 0.0)
+        pas.control(0.100, 1.0, 0.1, 5.0)          # 5 N for [1, 2]
+        pas.observe(0.101, 0.0)
+        pas.control(0.101, 1.0, 0.1, 5.0)
+        pas.observe(0.102, 0.0)                    # it came too late: a shortfall of 5 mJ
+        assert pas.windfall == pytest.approx(-5.0 * 0.001)
+        forces[method] = (pas.control(0.102, 1.0, 0.1, -20.0), pas.passivation_force)
+    assert forces['none'] == (-20.0, 0.0)
+    assert forces['tdpa'][1] != 0.0
+
+
 @pytest.mark.parametrize('method', ['edcc', 'tdpa'])
 def test_late_commands_at_the_wall_leave_the_energy_at_zero_or_above(method):
     """wall_800, D = 2, 1 % of samples start 1-3 late answers, 12 s, seeds 0-9. Before the

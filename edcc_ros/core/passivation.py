@@ -554,7 +554,8 @@ class Passivator:
             # below zero (docs/device-aware.md, "Late commands").
             e_pred_energy -= windfall
         violated = self._violated(e_pred_energy, ref, memory.last_revisit)
-        if windfall < 0.0 and e_pred_energy < -windfall and not (violated and ref >= -windfall):
+        if (windfall < 0.0 and e_pred_energy < -windfall and self.rule.passivates
+                and not (violated and ref >= -windfall)):
             ref, violated = -windfall, True
         fd = 0.0
         if violated and self._aware:
